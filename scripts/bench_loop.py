@@ -170,11 +170,11 @@ class ComposedStack:
     EventsExecutor.spin() cannot be woken from another thread, and shutting the context down
     under the running loop would fail its publishers mid-sample."""
 
-    def __init__(self, domain, mode='slices', profile=False):
+    def __init__(self, domain, mode='slices', profile=False, coupling='direct'):
         self.mode = mode
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
-        self.nodes, self.sup = build_stack(self.ctx, with_recorder=False)
+        self.nodes, self.sup = build_stack(self.ctx, with_recorder=False, coupling=coupling)
         self.sim = self.nodes[0]
         self.sup_exec, self.sup_thread = spin_supervisor(self.sup, self.ctx)
         self.ctl = rclpy.create_node('bench_ctl', context=self.ctx)
@@ -275,13 +275,13 @@ COMPOSED_LABEL = {
 }
 
 
-def run_composed(domain, modes, rounds):
+def run_composed(domain, modes, rounds, coupling='direct'):
     """One composed stack; `rounds` x each of `modes`, interleaved (the machine is shared: the
     modes see the same background load). Returns {mode: [iteration timing, ...]}."""
     log(f'\n[1] composed stack (domain {domain}): sim + servo on one EventsExecutor thread; '
         f'{rounds} round(s) of iterations with the loop spun in turn by: '
         + '; '.join(f'{m} = {COMPOSED_LABEL[m]}' for m in modes))
-    stack = ComposedStack(domain, modes[0])
+    stack = ComposedStack(domain, modes[0], coupling=coupling)
     client = Client(domain)
     its = {m: [] for m in modes}
     try:

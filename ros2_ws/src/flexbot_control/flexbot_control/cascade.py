@@ -235,14 +235,17 @@ class PPICascade:
         np.logical_and(hold, btmp, out=hold)
         np.logical_not(hold, out=btmp)
         np.copyto(self.integral, zc, where=btmp)
-        np.clip(self.integral, self._neg_limit, self.torque_limit, out=self.integral)
+        # clipping as two ufuncs: np.clip's Python wrappers cost more than the work here
+        np.maximum(self.integral, self._neg_limit, out=self.integral)
+        np.minimum(self.integral, self.torque_limit, out=self.integral)
         # this sample's e_v becomes the stored one (swap buffers instead of copying)
         self._ev, self._ev_prev = self._ev_prev, ev
         # final output with the accepted integral, clipped
         np.add(u, self.integral, out=u)
         if out is None:
             out = self._out
-        np.clip(u, self._neg_limit, self.torque_limit, out=out)
+        np.maximum(u, self._neg_limit, out=out)
+        np.minimum(out, self.torque_limit, out=out)
         return out
 
 

@@ -38,6 +38,7 @@ from flexbot_control.stability import check_gains_stable
 from flexbot_control.trajectory import Trajectory, from_dense
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
+_max = np.maximum.reduce          # the ufunc reduction itself, without np.max's wrappers
 
 # Table 3.1 (sec 3.7) initial and final gains live in flexbot_control.cascade (re-exported here)
 __all__ = ['GAIN_PRESETS', 'JOINT_NAMES', 'LoadedTask', 'ServoCore', 'TABLE_3_1_FINAL',
@@ -94,6 +95,13 @@ class ServoCore:
         self._u = np.zeros(6)
         self._e = np.zeros(6)
         self._sat_run = np.zeros(6, dtype=np.int64)
+        self._sat = np.zeros(6, dtype=bool)
+        self._lim = np.zeros(6, dtype=bool)
+        self._invN = 1.0 / self.N
+        lo = np.asarray(params.position_lower, dtype=float)
+        hi = np.asarray(params.position_upper, dtype=float)
+        self._q_mid, self._q_half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        self._qt = np.zeros(6)
         self.i = 0
         self.n_run = 0
         self.rec = None
@@ -343,27 +351,36 @@ class ServoCore:
         if q_load is not None:
             rec['q'][i] = q_load
         self.i = i + 1
-        # safety: load-side error (from the motor side) and sustained saturation
-        # (in place on preallocated buffers: this runs every sample)
+        # safety: load-side error (from the motor side), sustained saturation, position
+        # limits; every sample, so in place on preallocated buffers and with ufunc reductions
+        # (no temporaries, none of the Python wrappers of np.max / ndarray.any)
         e = self._e
         np.subtract(task.theta_ref[i], theta, out=e)
-        np.divide(e, self.N, out=e)
+        np.multiply(e, self._invN, out=e)
         np.abs(e, out=e)
-        err = e.max()
-        sat = self.controller.saturated
-        run = self._sat_run
+        err = _max(e)
+        sat, run = self._sat, self._sat_run
+        np.abs(u, out=self._qt)                  # u is clipped: at the limit = saturated
+        np.greater_equal(self._qt, self.torque_limit, out=sat)
         np.add(run, 1, out=run)
         np.multiply(run, sat, out=run)           # consecutive saturated samples per joint
+        if q_load is not None:
+            qt = self._qt
+            np.subtract(q_load, self._q_mid, out=qt)
+            np.abs(qt, out=qt)
+            np.subtract(qt, self._q_half, out=qt)
+            beyond = _max(qt) > 0.0
+        else:
+            beyond = False
         if not err < self.abort_error:   # also catches NaN
             j = int(np.nanargmax(e)) if np.isfinite(err) else 0
             self._finish('unstable', f'aborted at {i * self.dt:.3f} s: {JOINT_NAMES[j]} '
                          f'load-side error {err:.3g} rad exceeds {self.abort_error:g} rad')
-        elif run.max() >= self.abort_sat_samples:
+        elif _max(run) >= self.abort_sat_samples:
             j = int(np.argmax(run))
             self._finish('unstable', f'aborted at {i * self.dt:.3f} s: {JOINT_NAMES[j]} torque '
                          f'saturated for {self.abort_sat_samples * self.dt:g} s')
-        elif q_load is not None and ((q_load < self.params.position_lower).any()
-                                     or (q_load > self.params.position_upper).any()):
+        elif beyond:
             self._finish('limit', f'aborted at {i * self.dt:.3f} s: a joint reached its '
                          'position limit')
         elif self.i >= len(task.traj):

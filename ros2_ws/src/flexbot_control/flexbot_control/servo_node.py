@@ -30,10 +30,11 @@ from flexbot_control.cascade import validate_gains
 from flexbot_control.servo_core import GAIN_PRESETS, JOINT_NAMES, ServoCore
 from flexbot_control.tasks import make_task
 from flexbot_control.trajectory import from_dense, from_joint_trajectory_msg
-from flexbot_sim.cdr import CdrTemplate
+from flexbot_sim.cdr import CdrTemplate, raw_publisher
 from flexbot_sim.description import build_model
 from flexbot_sim.params import load_robot_params
 from flexbot_sim.sim_node import STREAM_QOS
+from flexbot_sim.spinning import make_loop_executor, spin_until_shutdown  # noqa: F401 (re-export)
 
 
 def _desc(text, **kw):
@@ -41,9 +42,13 @@ def _desc(text, **kw):
 
 
 class ServoLoop(Node):
-    """The per-sample loop. Owns the ServoCore; `lock` guards it against the supervisor."""
+    """The per-sample loop. Owns the ServoCore; `lock` guards it against the supervisor.
 
-    def __init__(self, **kwargs):
+    ``subscribe_samples=False`` (the composed stack's in-process coupling): no subscriptions to
+    the encoders and the ground truth; the simulator hands each sample to :meth:`answer`
+    (see flexbot_sim.sim_node.SimNode.attach_controller). The command is published either way."""
+
+    def __init__(self, subscribe_samples=True, **kwargs):
         super().__init__('servo', **kwargs)
         dp = self.declare_parameter
         dp('rate', 2000.0, _desc('servo sample rate [Hz] (the simulator\'s rate)', read_only=True))
@@ -100,11 +105,17 @@ class ServoLoop(Node):
         self._enc_fixed = (self.t_enc.offset('name#count'), self.t_enc.offset('position#count'))
         self.t_cmd = CdrTemplate(MotorCommand(name=names, torque=zeros))
         self.p_cmd = self.create_publisher(MotorCommand, '/flexbot/motor/command', STREAM_QOS)
-        self.create_subscription(JointState, '/flexbot/load/joint_states', self.on_load,
-                                 STREAM_QOS, raw=True)
-        self.create_subscription(JointState, '/flexbot/motor/encoders', self.on_encoders,
-                                 STREAM_QOS, raw=True)
-        self.get_logger().info(f'servo loop ready at {self.rate:g} Hz, gains {preset}')
+        # topic -> publish(bytes), looked up per sample (a test or a tool may wrap it)
+        self.raw_publish = {self.p_cmd.topic_name: raw_publisher(self.p_cmd)}
+        self._v_torque = self.t_cmd.doubles_view('torque', 6)
+        if subscribe_samples:
+            self.create_subscription(JointState, '/flexbot/load/joint_states', self.on_load,
+                                     STREAM_QOS, raw=True)
+            self.create_subscription(JointState, '/flexbot/motor/encoders', self.on_encoders,
+                                     STREAM_QOS, raw=True)
+        self.get_logger().info(f'servo loop ready at {self.rate:g} Hz, gains {preset}, samples '
+                               + ('from /flexbot/motor/encoders' if subscribe_samples else
+                                  'handed over in process'))
 
     def _decode_joint_state(self, data, pos, vel):
         """Stamp and positions/velocities of a raw JointState in joint_1..6 order."""
@@ -135,23 +146,30 @@ class ServoLoop(Node):
         # a NaN or inf anywhere makes the sums non-finite: one check, no temporaries
         if stamp is None or not math.isfinite(self._theta.sum() + self._dtheta.sum()):
             return        # not a sample of this robot: no answer (the sim times out, brakes)
+        self._update(stamp[0], stamp[1], self._theta, self._dtheta,
+                     self._q_load if self._have_load else None)
+
+    def answer(self, sec, nanosec, theta, dtheta, q_load=None):
+        """A sample handed over in process (stamp, motor position and velocity, ground-truth
+        load position): the motor torque, also published as /flexbot/motor/command."""
+        self.last_stamp_ns = sec * 1_000_000_000 + nanosec
+        self.last_sample_wall = time.monotonic()
+        return self._update(sec, nanosec, theta, dtheta, q_load)
+
+    def _update(self, sec, nanosec, theta, dtheta, q_load):
         with self.lock:
             was_running = self.core.state in ('armed', 'running')
-            u = self.core.update(self._theta, self._dtheta,
-                                 self._q_load if self._have_load else None,
-                                 self.last_stamp_ns)
+            u = self.core.update(theta, dtheta, q_load, self.last_stamp_ns)
             done = was_running and self.core.state == 'idle'
-        self._publish(stamp, u, done)
-
-    def _publish(self, stamp, u, done):
         t = self.t_cmd
-        t.pack_stamp('header.stamp', stamp[0], stamp[1])
-        t.pack_doubles('torque', u)
-        self.p_cmd.publish(t.tobytes())
+        t.pack_stamp('header.stamp', sec, nanosec)
+        np.copyto(self._v_torque, u)
+        self.raw_publish['/flexbot/motor/command'](t.tobytes())
         self.samples += 1
-        self.last_theta = self._theta
+        self.last_theta = theta
         if done:
             self.finished.set()
+        return u
 
     def start_at(self, stamp_ns):
         """Start the armed iteration at the first sample stamped >= stamp_ns."""
@@ -531,21 +549,6 @@ def _spin_quietly(executor):
         pass
 
 
-def spin_until_shutdown(executor, context=None):
-    """Spin `executor` until the context shuts down (Ctrl-C, SIGTERM).
-
-    Not EventsExecutor.spin(): in these rclpy 7.1 wheels it busy-waits holding its queue lock
-    (no timers after the first, no wake-ups from other threads, no exit on shutdown; see
-    scripts/bench_loop.py). Half-second slices of spin_until_future_complete on a future that
-    never completes dispatch events without returning to Python between them (83k vs 53k
-    in-process round trips/s for spin_once slices) and still notice the shutdown."""
-    from rclpy.task import Future
-    context = context or rclpy.get_default_context()
-    never = Future()
-    while context.ok():
-        executor.spin_until_future_complete(never, timeout_sec=0.5)
-
-
 def main(args=None):
     rclpy.init(args=args)
     loop = supervisor = sup_exec = None
@@ -553,8 +556,7 @@ def main(args=None):
         loop = ServoLoop()
         supervisor = ServoSupervisor(loop)
         sup_exec, _ = spin_supervisor(supervisor)
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor()
+        executor = make_loop_executor()
         executor.add_node(loop)
         spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -1,30 +1,47 @@
 """`ros2 run flexbot_control stack`: sim + servo (+ recorder) composed in one process.
 
-The fast path of DESIGN.md section 5: the simulator node, the servo loop node and (with
-``-p record:=true`` on the stack, or a later recorder/start call) the recorder share one
-EventsExecutor in the main thread, so a lockstep sample is an in-process round trip. The
-servo's supervision node (its services) spins on its own executor thread, as in the separate
-`servo` executable. Topics, services and parameters are the same as with the separate
-processes; parameters go to the node they belong to, e.g.
+The fast path of DESIGN.md section 5: the simulator node, the servo loop node and the recorder
+(recording from the start with ``--record PATH``, else on recorder/start) share one
+EventsExecutor in the main thread. By default the sim hands each sample to the servo loop in
+process and steps with the torque it returns, the way ros2_control's controller manager calls
+read, update and write of a hardware interface (``--coupling direct``); every topic is still
+published, the motor command included, so observers and the recorder see what separate
+processes would send. ``--coupling topics`` makes the servo answer over the topics instead (an
+in-process DDS round trip per sample). The servo's supervision node (its services) spins on its
+own executor thread, as in the separate `servo` executable. Topics, services and parameters are
+the same as with the separate processes; parameters go to the node they belong to, e.g.
     ros2 run flexbot_control stack --ros-args -p sim:mode:=lockstep -p servo:w2:=0.3
 """
 import sys
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 
 from flexbot_control.servo_node import (ServoLoop, ServoSupervisor, spin_supervisor,
                                         spin_until_shutdown)
 from flexbot_sim.sim_node import SimNode
+from flexbot_sim.spinning import make_loop_executor
 
 
-def build_stack(context=None, with_recorder=True, record=None):
+COUPLINGS = ('direct', 'topics')
+
+
+def build_stack(context=None, with_recorder=True, record=None, coupling='direct'):
     """Create the composed nodes in `context`; returns (loop_nodes, supervisor). The recorder
     (with_recorder) starts writing at once when `record` names a file or directory; otherwise
-    it waits for recorder/start."""
+    it waits for recorder/start.
+
+    coupling: 'direct' (default) hands each sample from the sim to the servo loop in process,
+    as ros2_control's controller manager calls its hardware interface's read and write
+    (SimNode.attach_controller; every topic is still published, the command included);
+    'topics': the servo answers /flexbot/motor/encoders over /flexbot/motor/command exactly as
+    separate processes do, an in-process DDS round trip per sample."""
+    if coupling not in COUPLINGS:
+        raise ValueError(f'coupling must be one of {COUPLINGS}, not {coupling!r}')
     sim = SimNode(context=context)
-    loop = ServoLoop(context=context)
+    loop = ServoLoop(context=context, subscribe_samples=coupling == 'topics')
+    if coupling == 'direct':
+        sim.attach_controller(loop)
     supervisor = ServoSupervisor(loop, context=context)
     nodes = [sim, loop]
     if with_recorder:
@@ -51,6 +68,10 @@ def main(args=None):
                         help='record every topic to this MCAP file or directory from the start')
     parser.add_argument('--no-recorder', action='store_true',
                         help='compose without the recorder node')
+    parser.add_argument('--coupling', choices=COUPLINGS, default='direct',
+                        help='direct: the sim hands each sample to the servo in process '
+                        '(default, the fast path); topics: over /flexbot/motor/encoders and '
+                        '/flexbot/motor/command as separate processes do')
     opts = parser.parse_args(remove_ros_args(args if args is not None else sys.argv)[1:])
     try:
         from flexbot_control.bag.recorder_node import configure_fastdds_reader_limits
@@ -60,13 +81,15 @@ def main(args=None):
     rclpy.init(args=args)
     nodes, supervisor, sup_exec = [], None, None
     try:
-        nodes, supervisor = build_stack(with_recorder=not opts.no_recorder, record=opts.record)
+        nodes, supervisor = build_stack(with_recorder=not opts.no_recorder, record=opts.record,
+                                        coupling=opts.coupling)
         sup_exec, _ = spin_supervisor(supervisor)
-        executor = EventsExecutor()
+        executor = make_loop_executor()
         for n in nodes:
             executor.add_node(n)
         nodes[0].get_logger().info('stack ready: ' + ', '.join(n.get_name() for n in nodes)
-                                   + ' on one EventsExecutor; servo_supervisor on its own')
+                                   + f' on one EventsExecutor ({opts.coupling} coupling); '
+                                   'servo_supervisor on its own')
         spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

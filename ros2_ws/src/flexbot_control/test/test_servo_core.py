@@ -306,3 +306,50 @@ def test_bad_input_raises_and_changes_nothing(setup):
     unchanged()
     core.abort()
     assert core.state == 'idle' and core.result()['status'] == 'aborted'
+
+
+def _feed(core, theta, q_load, n):
+    """n samples of a fixed measurement (motor position theta, at rest, load position q_load)."""
+    for _ in range(n):
+        core.update(theta, np.zeros(6), q_load)
+        if core.state == 'idle':
+            break
+
+
+def test_sustained_saturation_aborts_after_its_time(setup):
+    p, model, traj = setup
+    core = ServoCore(p, model, DT, abort_error=10.0, abort_saturation_time=0.05)
+    core.load_trajectory(traj, 'arc:joint_1')
+    core.arm()
+    theta = core.task.theta_ref[0].copy()
+    q = core.task.traj.q[0].copy()
+    core.update(theta, np.zeros(6), q)                      # at the start: running
+    assert core.state == 'running'
+    theta[2] -= 0.5 * p.gear_ratio[2]                      # joint_3 0.5 rad behind: saturates
+    n_sat = int(round(0.05 / DT))
+    _feed(core, theta, q, n_sat - 2)
+    assert core.state == 'running'                          # not yet: 0.05 s not reached
+    _feed(core, theta, q, 10)
+    assert core.status == 'unstable', core.message
+    assert 'joint_3 torque saturated for 0.05 s' in core.message
+    assert abs(core.n_run - n_sat) <= 2
+
+
+def test_a_load_position_beyond_its_limit_aborts_as_limit(setup):
+    p, model, traj = setup
+    core = ServoCore(p, model, DT)
+    core.load_trajectory(traj, 'arc:joint_1')
+    core.arm()
+    theta = core.task.theta_ref[0].copy()
+    q = core.task.traj.q[0].copy()
+    _feed(core, theta, q, 20)
+    assert core.state == 'running'
+    q[4] = p.position_lower[4] - 1e-6                       # joint_5 just past its lower stop
+    _feed(core, theta, q, 1)
+    assert core.status == 'limit', core.message
+    assert core.n_run == 21
+    # a load position exactly at the limit is allowed
+    core.arm()
+    q[4] = p.position_upper[4]
+    _feed(core, theta, q, 20)
+    assert core.state == 'running'

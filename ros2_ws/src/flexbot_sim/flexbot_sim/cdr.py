@@ -15,6 +15,8 @@ any message made of basic types, strings, nested messages, arrays and sequences.
 """
 import struct
 
+import numpy as np
+
 from rosidl_parser.definition import (AbstractNestedType, AbstractSequence, AbstractString,
                                       AbstractWString, Array, BasicType, NamespacedType)
 
@@ -137,6 +139,13 @@ class CdrTemplate:
             f'<{len(values)}d', *values)
         self.buf[off:off + len(data)] = data
 
+    def doubles_view(self, path, count):
+        """A float64 numpy view of ``count`` values at path in the template's buffer: writing
+        into it (np.copyto, out=) fills the message in place (the per-sample fast path: one
+        ufunc-level copy instead of tobytes + a slice assignment). The view stays valid as long
+        as the template; the buffer is never resized."""
+        return np.frombuffer(self.buf, dtype='<f8', count=count, offset=self.offset(path))
+
     def tobytes(self) -> bytes:
         return bytes(self.buf)
 
@@ -157,3 +166,11 @@ class CdrTemplate:
     def read_doubles(self, data, path, count):
         off = self.offsets[path]
         return struct.unpack_from(f'<{count}d', data, off)
+
+
+def raw_publisher(publisher):
+    """``publish(data: bytes)`` of an rclpy Publisher that skips its per-call Python wrapper
+    (the message-type check and the handle's context manager: about 2 us of the 5 us a raw
+    publish costs here) and calls the rcl publisher's publish_raw directly. For the per-sample
+    loops only, whose publishers live as long as their node."""
+    return publisher.handle.publish_raw

@@ -124,6 +124,7 @@ class ToolImu:
             else 0.0
         self.bias[3:] = self.rng.normal(0.0, imu.accel_bias_sigma, 3) if imu.accel_bias_sigma \
             else 0.0
+        self._block_next = self._NOISE_BLOCK      # draw a new block at the next read
 
     def true_values(self, q, dq, ddq):
         """(angular velocity, specific force) of tool0 in tool0 coordinates, noise-free."""
@@ -136,16 +137,32 @@ class ToolImu:
         acc -= d.oMf[fid].rotation.T @ self._g_world
         return omega, acc
 
+    # white noise is drawn for this many samples at once (the same sequence as one draw per
+    # sample: the generator fills row after row), scaled and biased in one vectorised step
+    _NOISE_BLOCK = 1024
+
     def read(self, q, dq, ddq):
-        """Noisy (gyro, accel): views of an internal buffer, overwritten by the next call."""
-        omega, f = self.true_values(q, dq, ddq)
+        """Noisy (gyro, accel): views of an internal buffer, overwritten by the next call.
+
+        Hot path (once per sample): the readings go straight into the output buffer and the
+        noise + bias of the sample is one row of a precomputed block."""
+        m, d, fid = self.model, self.data, self.fid
+        pin.forwardKinematics(m, d, q, dq, ddq)
+        pin.updateFramePlacement(m, d, fid)
         out = self._out
-        out[:3] = omega
-        out[3:] = f
-        self.rng.standard_normal(out=self._noise)
-        np.multiply(self._noise, self._sigma, out=self._noise)
-        np.add(out, self._noise, out=out)
-        np.add(out, self.bias, out=out)
+        out[:3] = pin.getFrameVelocity(m, d, fid, pin.LOCAL).angular
+        # f = a - R^T g_world (as true_values)
+        np.subtract(pin.getFrameClassicalAcceleration(m, d, fid, pin.LOCAL).linear,
+                    d.oMf[fid].rotation.T @ self._g_world, out=self.accel)
+        i = self._block_next
+        if i >= self._NOISE_BLOCK:
+            block = self.rng.standard_normal((self._NOISE_BLOCK, 6))
+            block *= self._sigma
+            block += self.bias
+            self._block = block
+            i = 0
+        np.add(out, self._block[i], out=out)
+        self._block_next = i + 1
         return self.gyro, self.accel
 
 

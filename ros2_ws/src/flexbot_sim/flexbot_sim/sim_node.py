@@ -34,11 +34,12 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool
 
-from flexbot_sim.cdr import CdrTemplate
+from flexbot_sim.cdr import CdrTemplate, raw_publisher
 from flexbot_sim.description import urdf_string
 from flexbot_sim.dynamics import FlexibleJointRobot
 from flexbot_sim.params import JOINT_NAMES, load_robot_params
 from flexbot_sim.sensors import MotorEncoders, ToolImu
+from flexbot_sim.spinning import make_loop_executor, spin_until_shutdown
 
 # Sample-stream QoS: reliable with a deep history, so that a recorder or a servo that falls
 # behind for a moment loses nothing (the lockstep loop never has more than one sample in flight).
@@ -86,6 +87,9 @@ class SimNode(Node):
                                                'sample', read_only=True))
         dp('publish_imu', True, _desc('publish the tool IMU every sample', read_only=True))
         dp('brakes_on_start', True, _desc('engage all brakes at start', read_only=True))
+        dp('coupled_slice', 0.004, _desc('in-process coupling (the composed stack), lockstep: '
+                                         'wall seconds of samples stepped per executor turn '
+                                         'before services, timers and observers run'))
 
         gp = self.get_parameter
         self.rate = float(gp('rate').value)
@@ -128,6 +132,8 @@ class SimNode(Node):
         self._wall_origin = time.monotonic()
         self._k_origin = 0
         self._cmd_buf = np.zeros(6)
+        self._controller = None          # in-process controller (attach_controller)
+        self._enc_pos = self._enc_vel = None
 
         # --- message templates (fixed layout CDR: see flexbot_sim.cdr)
         names = list(JOINT_NAMES)
@@ -159,10 +165,25 @@ class SimNode(Node):
         self.p_pose = self.create_publisher(PoseStamped, '/flexbot/load/tool_pose', STREAM_QOS)
         self.p_clock = self.create_publisher(Clock, '/clock', STREAM_QOS)
         self.p_status = self.create_publisher(SimStatus, '/flexbot/sim/status', 10)
+        # the per-sample fast path: views into the templates, publish_raw without rclpy's
+        # per-call wrapper (flexbot_sim.cdr.raw_publisher)
+        te, tl, ti, tp = self.t_enc, self.t_load, self.t_imu, self.t_pose
+        self._v_enc = (te.doubles_view('position', 6), te.doubles_view('velocity', 6),
+                       te.doubles_view('effort', 6))
+        self._v_load = (tl.doubles_view('position', 6), tl.doubles_view('velocity', 6),
+                        tl.doubles_view('effort', 6))
+        self._v_imu = (ti.doubles_view('angular_velocity.x', 3),
+                       ti.doubles_view('linear_acceleration.x', 3))
+        self._v_pose = (tp.doubles_view('pose.position.x', 3),
+                        tp.doubles_view('pose.orientation.x', 4))
+        # topic -> publish(bytes) of the per-sample topics (looked up per sample: a test or a
+        # tool may wrap them)
+        self.raw_publish = {pub.topic_name: raw_publisher(pub) for pub in (
+            self.p_enc, self.p_imu, self.p_load, self.p_pose, self.p_clock)}
         self.p_desc = self.create_publisher(String, '/robot_description', LATCHED_QOS)
         self.p_desc.publish(String(data=urdf_string(self.params)))
-        self.create_subscription(MotorCommand, '/flexbot/motor/command', self.on_command,
-                                 STREAM_QOS, raw=True)
+        self.s_cmd = self.create_subscription(MotorCommand, '/flexbot/motor/command',
+                                              self.on_command, STREAM_QOS, raw=True)
         self.create_service(Reset, '/flexbot/sim/reset', self.on_reset)
         self.create_service(SetBool, '/flexbot/sim/set_brakes', self.on_set_brakes)
         self.create_service(SetPayload, '/flexbot/sim/set_payload', self.on_set_payload)
@@ -218,38 +239,42 @@ class SimNode(Node):
         """Publish every sensor for sample self.k (the robot's current state)."""
         sec, nsec = self.stamp_of(self.k)
         r = self.robot
+        raw = self.raw_publish
         pos, vel = self.encoders.read(r.theta, self.dt)
+        self._enc_pos, self._enc_vel = pos, vel
         t = self.t_enc
         t.pack_stamp('header.stamp', sec, nsec)
-        t.pack_doubles('position', pos)
-        t.pack_doubles('velocity', vel)
-        t.pack_doubles('effort', r.tau_applied)
+        v = self._v_enc
+        np.copyto(v[0], pos)
+        np.copyto(v[1], vel)
+        np.copyto(v[2], r.tau_applied)
         if self.pub_clock:
             self.t_clock.pack_stamp('clock', sec, nsec)
-            self.p_clock.publish(self.t_clock.tobytes())
+            raw['/clock'](self.t_clock.tobytes())
         if self.pub_imu or self.pub_truth:
             gyro, acc = self.imu.read(r.q, r.dq, r.ddq)
         if self.pub_imu:
             t = self.t_imu
             t.pack_stamp('header.stamp', sec, nsec)
-            t.pack_doubles('angular_velocity.x', gyro)
-            t.pack_doubles('linear_acceleration.x', acc)
-            self.p_imu.publish(t.tobytes())
+            np.copyto(self._v_imu[0], gyro)
+            np.copyto(self._v_imu[1], acc)
+            raw['/flexbot/imu'](t.tobytes())
         if self.pub_truth:
             t = self.t_load
             t.pack_stamp('header.stamp', sec, nsec)
-            t.pack_doubles('position', r.q)
-            t.pack_doubles('velocity', r.dq)
-            t.pack_doubles('effort', r.tau_applied * r.params.gear_ratio)
-            self.p_load.publish(t.tobytes())
+            v = self._v_load
+            np.copyto(v[0], r.q)
+            np.copyto(v[1], r.dq)
+            np.multiply(r.tau_applied, r.params.gear_ratio, out=v[2])
+            raw['/flexbot/load/joint_states'](t.tobytes())
             placement = self.imu.data.oMf[self.imu.fid]   # tool0 from the IMU's kinematics
             t = self.t_pose
             t.pack_stamp('header.stamp', sec, nsec)
-            t.pack_doubles('pose.position.x', placement.translation)
-            t.pack_doubles('pose.orientation.x', _quat_xyzw(placement.rotation))
-            self.p_pose.publish(t.tobytes())
+            np.copyto(self._v_pose[0], placement.translation)
+            np.copyto(self._v_pose[1], _quat_xyzw(placement.rotation))
+            raw['/flexbot/load/tool_pose'](t.tobytes())
         # encoders last: in lockstep they are the servo's cue to answer
-        self.p_enc.publish(self.t_enc.tobytes())
+        raw['/flexbot/motor/encoders'](self.t_enc.tobytes())
         self.last_sample_wall = time.monotonic()
         self.awaiting = True
 
@@ -258,6 +283,65 @@ class SimNode(Node):
         self.robot.step(self.tau, self.dt)
         self.k += 1
         self.publish_sample()
+
+    # ------------------------------------------------------------------ in-process coupling
+    def attach_controller(self, controller):
+        """Couple a controller in the same process, as ros2_control couples its controllers to
+        a hardware interface: per sample the sim publishes every topic as before (observers and
+        the recorder see the same stream), then calls ``controller.answer(sec, nanosec,
+        motor_position, motor_velocity, load_position)`` (the encoder readings of the sample
+        and the ground truth, arrays it must not keep) for the motor torque, instead of waiting
+        for /flexbot/motor/command (the subscription is dropped: the controller publishes the
+        command itself). In lockstep, samples are stepped in slices of ``coupled_slice`` wall
+        seconds inside the wall-clock timer, so services, timers and observers run between
+        slices; in realtime the answer is the command of each sample, never late.
+        The composed stack (flexbot_control.stack) uses this; a separate servo cannot."""
+        if not callable(getattr(controller, 'answer', None)):
+            raise TypeError('the controller needs an answer(sec, nanosec, position, velocity, '
+                            'load_position) method')
+        if self.s_cmd is not None:
+            self.destroy_subscription(self.s_cmd)
+            self.s_cmd = None
+        self._controller = controller
+        self.coupled_slice = float(self.get_parameter('coupled_slice').value)
+        if self.mode == 'lockstep':
+            self.free_running = False
+            self.awaiting = True
+        self._wall_origin, self._k_origin = time.monotonic(), self.k
+        self.message = 'controller coupled in process'
+
+    def _ask_controller(self):
+        """The coupled controller's torque for the current sample into self.tau; False (and
+        the brakes on) when it gives none or a non-finite one."""
+        sec, nsec = self.stamp_of(self.k)
+        u = self._controller.answer(sec, nsec, self._enc_pos, self._enc_vel, self.robot.q)
+        if u is None or not math.isfinite(u.sum()):
+            self._reject('the coupled controller gave no finite torque')
+            self.robot.set_brakes(np.ones(6, dtype=bool))
+            self.tau[:] = 0.0
+            return False
+        self.tau[:] = u
+        self._fresh = True
+        return True
+
+    def _run_coupled_slice(self):
+        """Lockstep with a coupled controller: read/update/write sample after sample until
+        the slice's wall time is used (the hot path of the composed stack)."""
+        now = time.monotonic()
+        end = now + self.coupled_slice
+        max_rtf = self.max_rtf
+        if max_rtf > 0.0 and now - self.last_sample_wall > 0.1:
+            self._wall_origin, self._k_origin = now, self.k     # resume pacing after a pause
+        while True:
+            self._ask_controller()
+            if max_rtf > 0.0:
+                ahead = (self.k - self._k_origin) * self.dt / max_rtf - (
+                    time.monotonic() - self._wall_origin)
+                if ahead > 0:
+                    time.sleep(min(ahead, 0.1))
+            self.advance()
+            if self.last_sample_wall >= end:     # advance() stamped the wall clock
+                return
 
     def decode_command(self, data):
         """(sec, nanosec, torques) of a raw MotorCommand, or raise ValueError with the reason."""
@@ -341,6 +425,9 @@ class SimNode(Node):
             self.get_logger().warn(f'command rejected: {reason}')
 
     def on_wall_tick(self):
+        if self._controller is not None and self.mode == 'lockstep':
+            self._run_coupled_slice()
+            return
         now = time.monotonic()
         if self.mode == 'lockstep' and not self.free_running:
             if self.awaiting and now - self.last_sample_wall > self.lockstep_timeout:
@@ -356,6 +443,8 @@ class SimNode(Node):
         due = self._k_origin + int((now - self._wall_origin) / self.dt)
         burst = 0
         while self.k < due and burst < 200:
+            if self._controller is not None:
+                self._ask_controller()
             if not self._fresh:
                 self.missing += 1
             self._fresh = False
@@ -482,7 +571,9 @@ def main(args=None):
     node = None
     try:
         node = SimNode()
-        rclpy.spin(node)
+        executor = make_loop_executor()
+        executor.add_node(node)
+        spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # noqa: BLE001 - a callback racing the shutdown (context invalid)

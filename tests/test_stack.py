@@ -1,0 +1,123 @@
+"""The composed stack (flexbot_control.stack) in process: both couplings of sim and servo.
+
+'direct' hands each sample from the sim to the servo loop in process (the fast path);
+'topics' makes the servo answer over /flexbot/motor/encoders and /flexbot/motor/command. Both
+are lockstep, so they must run the same iteration to the same numbers, and both must publish
+the same topics for observers.
+"""
+import math
+
+import numpy as np
+import pytest
+from flexbot_msgs.msg import MotorCommand
+from flexbot_msgs.srv import Reset, RunIteration, SetTrajectory
+
+from harness import InProcessGraph, allocate_domain_id, wait_for
+
+
+class Stack:
+    """build_stack in an InProcessGraph (its executor thread spins the loop nodes) with the
+    supervisor on its own executor, plus a client node; closed by close()."""
+
+    def __init__(self, coupling):
+        from flexbot_control.servo_node import spin_supervisor
+        from flexbot_control.stack import build_stack
+        self.graph = InProcessGraph(allocate_domain_id())
+        self.sup_exec = None
+        try:
+            nodes, self.sup = build_stack(self.graph.context, with_recorder=False,
+                                          coupling=coupling)
+            self.sim, self.loop = nodes[0], nodes[1]
+            for n in nodes:
+                self.graph.add(n)
+            self.sup_exec, _ = spin_supervisor(self.sup, self.graph.context)
+            self.graph.nodes.insert(0, self.sup)          # destroyed by graph.close()
+            self.client = self.graph.create_node('stack_test_client')
+            self.commands = []
+            self.client.create_subscription(MotorCommand, '/flexbot/motor/command',
+                                            self.commands.append, 10000)
+        except Exception:
+            self.close()
+            raise
+
+    def call(self, srv, name, request, timeout=60.0):
+        cli = self.client.create_client(srv, name)
+        return self.graph.call(cli, request, timeout=timeout)
+
+    def close(self):
+        if self.sup_exec is not None:
+            self.sup_exec.shutdown(timeout_sec=2.0)
+        self.graph.close()
+
+
+def run_arc(coupling):
+    stack = Stack(coupling)
+    try:
+        r = stack.call(SetTrajectory, '/flexbot/servo/set_trajectory',
+                       SetTrajectory.Request(task='arc:joint_1'))
+        assert r.success, r.message
+        r = stack.call(RunIteration, '/flexbot/servo/run_iteration', RunIteration.Request())
+        assert r.success, r.message
+        res = r.result
+        # observers see the command of every sample of the iteration
+        t0 = res.start_time.sec * 10**9 + res.start_time.nanosec
+        t1 = res.end_time.sec * 10**9 + res.end_time.nanosec
+
+        def seen():
+            return sum(t0 <= c.header.stamp.sec * 10**9 + c.header.stamp.nanosec <= t1
+                       for c in list(stack.commands))
+        wait_for(lambda: seen() == res.samples, 10.0, what=f'{res.samples} commands')
+        return res
+    finally:
+        stack.close()
+
+
+def test_direct_and_topic_coupling_run_the_same_iteration(ros_env):
+    direct = run_arc('direct')
+    topics = run_arc('topics')
+    assert direct.status == topics.status == 'ok'
+    assert direct.samples == topics.samples > 4000
+    assert math.isfinite(direct.cost) and direct.cost > 0
+    assert direct.cost == pytest.approx(topics.cost, rel=1e-12)
+    np.testing.assert_allclose(direct.load_error_rms, topics.load_error_rms, rtol=1e-12)
+    np.testing.assert_allclose(direct.peak_torque, topics.peak_torque, rtol=1e-12)
+
+
+class NaNController:
+    """A coupled controller that answers NaN after a few good samples."""
+
+    def __init__(self, good):
+        self.good = good
+        self.calls = 0
+
+    def answer(self, sec, nanosec, theta, dtheta, q_load):
+        self.calls += 1
+        return np.zeros(6) if self.calls <= self.good else np.full(6, np.nan)
+
+
+def test_a_coupled_controller_without_a_finite_torque_brakes_the_sim(ros_env):
+    from flexbot_sim.sim_node import SimNode
+    graph = InProcessGraph(int(ros_env['ROS_DOMAIN_ID']))
+    try:
+        sim = graph.add(SimNode(context=graph.context))
+        with pytest.raises(TypeError, match='answer'):
+            sim.attach_controller(object())
+        ctrl = NaNController(good=50)
+        cli = graph.create_node('nan_client').create_client(Reset, '/flexbot/sim/reset')
+        r = graph.call(cli, Reset.Request(brakes=False), timeout=10.0)
+        assert r.success, r.message
+        assert not sim.robot.brakes.any()
+        k0 = sim.k
+        sim.attach_controller(ctrl)
+        wait_for(lambda: sim.rejected > 0, 10.0, what='the NaN answer rejected')
+        assert sim.robot.brakes.all()
+        assert 'finite' in sim.last_rejection
+        assert sim.k >= k0 + 50
+        assert np.isfinite(sim.robot.q).all()
+        # the sim keeps stepping (braked) and serving
+        k1 = sim.k
+        wait_for(lambda: sim.k > k1 + 100, 10.0, what='the sim stepping on')
+        r = graph.call(cli, Reset.Request(brakes=True), timeout=10.0)
+        assert r.success, r.message
+    finally:
+        graph.close()
