@@ -7,7 +7,7 @@ serialized CDR bytes straight back (raw subscription, bytes published), as the s
 nodes do with their per-sample messages; with --typed it deserializes to a JointState and
 publishes the object (the kind of DESIGN.md section 5's table).
 
-Usage: bench_echo.py [--executor slices|spin|future|single] [--typed]
+Usage: bench_echo.py [--executor slices|spin|future|single] [--typed] [--cpu-affinity N ...]
   slices: EventsExecutor.spin_once(timeout_sec=0.1) in a loop (flexbot_control.servo_node.
           spin_until_shutdown, what `ros2 run flexbot_control servo` and `stack` do)
   spin:   EventsExecutor.spin() (what they did before; see SPIN_MODES)
@@ -60,8 +60,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--executor', choices=SPIN_MODES + ('single',), default='slices')
     ap.add_argument('--typed', action='store_true', help='deserialize and republish objects')
+    ap.add_argument('--cpu-affinity', type=int, nargs='*', default=[],
+                    help='pin this process to these CPUs (as the nodes\' cpu_affinity)')
     args = ap.parse_args()
     rclpy.init()
+    if args.cpu_affinity:
+        from flexbot_sim.spinning import set_cpu_affinity
+        set_cpu_affinity(args.cpu_affinity)
     node = rclpy.create_node('bench_echo')
     pub = node.create_publisher(JointState, '/bench/pong', STREAM_QOS)
     node.create_subscription(JointState, '/bench/ping', pub.publish, STREAM_QOS,

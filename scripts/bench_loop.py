@@ -4,22 +4,23 @@
 What it runs, in one go (about 2.5 minutes on the 2-core machine):
 1. composed: SimNode + ServoLoop on one rclpy.experimental.EventsExecutor in one thread, the
    ServoSupervisor on its own executor (flexbot_control.stack.build_stack(ctx,
-   with_recorder=False) + servo_node.spin_supervisor, as `ros2 run flexbot_control stack`); a
-   client in another context loads a 10 s explicit JointTrajectory (home posture, then a slow
-   joint_1 move) and calls servo/run_iteration; samples/s from the sim's sample counter
-   (SimNode.k) and the wall clock around the call. The loop is spun, in alternating
-   iterations, as stack.main does (servo_node.spin_until_shutdown)
-   and by spin_until_future_complete(never, timeout_sec=0.5) in a loop (now the same thing).
+   with_recorder=False, coupling=...) + servo_node.spin_supervisor, as `ros2 run
+   flexbot_control stack`); a client in another context loads a 10 s explicit JointTrajectory
+   (home posture, then a slow joint_1 move) and calls servo/run_iteration; samples/s from the
+   sim's sample counter (SimNode.k) and the wall clock around the call. Both couplings: direct
+   (the stack's default: the sim hands each sample to the servo loop in process, every topic
+   still published) and topics (an in-process DDS round trip per sample).
 2. separate processes: `ros2 run flexbot_sim sim` + `ros2 run flexbot_control servo`, driven
-   the same way; samples/s from the step counter of /flexbot/sim/status and the wall clock,
-   plus the status's own real_time_factor.
+   the same way, not pinned and pinned (cpu_affinity [0] and [1]); samples/s from the step
+   counter of /flexbot/sim/status and the wall clock, plus the status's own real_time_factor.
 3. bare DDS ping-pong of sensor_msgs/JointState (6 joints), stream QoS, raw CDR bytes as the
-   nodes send them: in one process (two nodes on one EventsExecutor, each spin way in turn)
-   and across two processes (scripts/bench_echo.py as the echo subprocess) with the executors
-   of the sim (SingleThreadedExecutor, rclpy.spin) and the servo; typed messages (the kind of
-   DESIGN.md section 5's table) and other executor pairs for reference.
-4. a profile of the composed loop thread: cProfile, grouped by where each sample's time goes;
-   and, with py-spy installed, a native sampling profile of the same thread, grouped alike.
+   nodes send them: in one process (two nodes on one EventsExecutor) and across two processes
+   (scripts/bench_echo.py as the echo subprocess) with the nodes' executors, not pinned and
+   pinned like the separate nodes; typed messages (the kind of DESIGN.md section 5's table) and
+   the SingleThreadedExecutor for reference.
+4. a profile of the composed loop thread (direct coupling): cProfile, grouped by where each
+   sample's time goes; and, with py-spy installed, a native sampling profile of the same
+   thread, grouped alike.
 5. the RNE feedforward of a 4,000-sample six-joint trajectory (target < 20 ms).
 Ends with the summary table. Every figure is measured in this run; nothing is hard-coded.
 
@@ -27,7 +28,7 @@ Usage: scripts/bench_loop.py [--domain 91] [--iterations 2] [--pingpong-seconds 
 The figures go to stdout; the nodes' log lines go to stderr (`2>/dev/null` to drop them), among
 them a FATAL "Exception in 'subscriptions' callback" each time the benchmark ends a spin on
 purpose (StopLoop, see ComposedStack).
-Each part runs on its own ROS_DOMAIN_ID (--domain .. --domain+4) with discovery limited to
+Each part runs on its own ROS_DOMAIN_ID (--domain .. --domain+6) with discovery limited to
 localhost; every subprocess runs in its own process group and is killed at the end (finally).
 """
 import argparse
@@ -64,12 +65,14 @@ from flexbot_control.stack import build_stack  # noqa: E402
 from flexbot_msgs.msg import SimStatus  # noqa: E402
 from flexbot_msgs.srv import RunIteration, SetTrajectory  # noqa: E402
 from flexbot_sim.sim_node import STREAM_QOS  # noqa: E402
+from flexbot_sim.spinning import set_cpu_affinity  # noqa: E402
 from harness import InProcessGraph, ProcessGroup, wait_for  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_echo import spin_events  # noqa: E402
 
 RATE = 2000.0
+ALL_CPUS = frozenset(os.sched_getaffinity(0))
 DT = 1.0 / RATE
 JOINTS = [f'joint_{i}' for i in range(1, 7)]
 HOME = [0.0, 0.0, 0.0, 0.0, -1.5708, 0.0]
@@ -270,30 +273,29 @@ class ComposedStack:
 
 COMPOSED_LABEL = {
     'slices': 'servo_node.spin_until_shutdown, as stack.main',
-    'spin': 'EventsExecutor.spin()',
-    'future': 'spin_until_future_complete(never, timeout_sec=0.5) loop',
+}
+COUPLING_LABEL = {
+    'direct': 'the sim hands each sample to the servo in process (stack default)',
+    'topics': 'the servo answers over /flexbot/motor/encoders -> /flexbot/motor/command',
 }
 
 
-def run_composed(domain, modes, rounds, coupling='direct'):
-    """One composed stack; `rounds` x each of `modes`, interleaved (the machine is shared: the
-    modes see the same background load). Returns {mode: [iteration timing, ...]}."""
-    log(f'\n[1] composed stack (domain {domain}): sim + servo on one EventsExecutor thread; '
-        f'{rounds} round(s) of iterations with the loop spun in turn by: '
-        + '; '.join(f'{m} = {COMPOSED_LABEL[m]}' for m in modes))
-    stack = ComposedStack(domain, modes[0], coupling=coupling)
+def run_composed(domain, coupling, rounds):
+    """One composed stack with `coupling`; `rounds` iterations. Returns [iteration timing]."""
+    log(f'\n[1{"a" if coupling == "direct" else "b"}] composed stack, coupling {coupling} '
+        f'(domain {domain}): {COUPLING_LABEL[coupling]}; sim + servo loop on one '
+        'EventsExecutor thread spun as stack.main')
+    stack = ComposedStack(domain, 'slices', coupling=coupling)
     client = Client(domain)
-    its = {m: [] for m in modes}
+    its = []
     try:
         wait_for(lambda: client.run.wait_for_service(0.1), 30.0, what='servo/run_iteration')
         r = client.load_task()
         log(f'  set_trajectory: {r.message}')
         for i in range(rounds):
-            for mode in modes:
-                stack.switch_mode(client, mode)
-                it = client.run_iteration(counter=lambda: stack.sim.k)
-                report_iteration(f'round {i + 1}, {mode}', it)
-                its[mode].append(it)
+            it = client.run_iteration(counter=lambda: stack.sim.k)
+            report_iteration(f'iteration {i + 1}', it)
+            its.append(it)
         t_run = time.perf_counter() - client.t_created
         n_status = len(client.status)
     finally:
@@ -322,16 +324,21 @@ def stop_group(group):
     group.procs.clear()
 
 
-def run_separate(domain, iterations, log_dir):
-    """`ros2 run flexbot_sim sim` + `ros2 run flexbot_control servo`."""
-    servo_argv = ['ros2', 'run', 'flexbot_control', 'servo']
-    log(f'\n[2] separate processes (domain {domain}): ros2 run flexbot_sim sim, '
-        + ' '.join(os.path.basename(a) for a in servo_argv))
+def run_separate(domain, iterations, log_dir, pinned=False):
+    """`ros2 run flexbot_sim sim` + `ros2 run flexbot_control servo`; pinned: each process on
+    its own CPU through their cpu_affinity parameters (sim CPU 0, servo CPU 1)."""
+    sim_args = ['--ros-args', '-p', 'cpu_affinity:=[0]'] if pinned else []
+    servo_args = ['--ros-args', '-p', 'cpu_affinity:=[1]'] if pinned else []
+    servo_argv = ['ros2', 'run', 'flexbot_control', 'servo'] + servo_args
+    log(f'\n[2{"b" if pinned else "a"}] separate processes (domain {domain}): ros2 run '
+        f'flexbot_sim sim {" ".join(sim_args)}, ros2 run flexbot_control servo '
+        f'{" ".join(servo_args)}' + (' (pinned: each process on its own CPU)' if pinned else
+                                     ' (not pinned)'))
     group = ProcessGroup(ros_env(domain), log_dir)
     client = None
     its = []
     try:
-        sim = group.start(['ros2', 'run', 'flexbot_sim', 'sim'], name='sim')
+        sim = group.start(['ros2', 'run', 'flexbot_sim', 'sim'] + sim_args, name='sim')
         servo = group.start(servo_argv, name='servo')
         client = Client(domain)
         wait_for(lambda: client.run.wait_for_service(0.1), 60.0, what='servo/run_iteration')
@@ -364,14 +371,27 @@ def _joint_state():
     return JointState(name=JOINTS, position=[0.1] * 6, velocity=[0.2] * 6, effort=[0.3] * 6)
 
 
-def pingpong(domain, seconds, mode, remote=None, typed=False, log_dir=None):
+def pingpong(domain, seconds, mode, remote=None, typed=False, log_dir=None, pin=False):
     """Round trips/s of a JointState ping-pong over `seconds`.
 
     mode: how this process spins (bench_echo.SPIN_MODES on an EventsExecutor in a thread, or
     'single': a SingleThreadedExecutor in this thread, as rclpy.spin). remote: None = the echo
     node in this process on the same executor, else the echo's mode in a bench_echo.py
-    subprocess. typed: typed messages instead of raw CDR bytes. Raises RuntimeError when no
-    pong comes back."""
+    subprocess. typed: typed messages instead of raw CDR bytes. pin: this process on CPU 0 and
+    the echo process on CPU 1 for the measurement (as the pinned sim and servo). Raises
+    RuntimeError when no pong comes back."""
+    if pin:
+        set_cpu_affinity([0])
+        try:
+            return pingpong(domain, seconds, mode, remote, typed, log_dir, pin=False) \
+                if remote is None else _pingpong(domain, seconds, mode, remote, typed, log_dir,
+                                                 ['--cpu-affinity', '1'])
+        finally:
+            set_cpu_affinity(sorted(ALL_CPUS))
+    return _pingpong(domain, seconds, mode, remote, typed, log_dir, [])
+
+
+def _pingpong(domain, seconds, mode, remote, typed, log_dir, echo_args):
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     group = ProcessGroup(ros_env(domain), log_dir) if remote else None
@@ -398,7 +418,7 @@ def pingpong(domain, seconds, mode, remote=None, typed=False, log_dir=None):
         a.create_subscription(JointState, '/bench/pong', on_pong, STREAM_QOS, raw=not typed)
         if remote:
             argv = [sys.executable, os.path.join(ROOT, 'scripts', 'bench_echo.py'),
-                    '--executor', remote] + (['--typed'] if typed else [])
+                    '--executor', remote] + (['--typed'] if typed else []) + echo_args
             echo = group.start(argv, name=f'echo-{remote}')
             wait_for(lambda: 'ready' in group.output(echo) or echo.poll() is not None, 30.0,
                      what='the echo process')
@@ -516,19 +536,15 @@ def pingpong_inprocess(domain, seconds, modes, rounds):
 
 PINGPONG_CASES = [
     # key, label, kwargs of pingpong()
-    ('in_typed', 'in-process, EventsExecutor spin_once loop, typed', dict(mode='slices',
-                                                                        typed=True)),
-    ('two_slices', '2 processes, Single (as sim) <-> Events spin_until_shutdown (as servo), raw',
-     dict(mode='single', remote='slices')),
-    ('two_future', '2 processes, Single <-> Events spin_until_future_complete loop, raw',
-     dict(mode='single', remote='future')),
-    ('two_single', '2 processes, Single <-> Single, raw', dict(mode='single', remote='single')),
-    ('two_future_future', '2 processes, Events s_u_f_c loop <-> Events s_u_f_c loop, raw',
-     dict(mode='future', remote='future')),
-    ('two_typed', '2 processes, Single <-> Events spin_once loop, typed',
-     dict(mode='single', remote='slices', typed=True)),
-    ('two_spin', '2 processes, Single <-> EventsExecutor.spin(), raw',
-     dict(mode='single', remote='spin')),
+    ('in_typed', 'in-process, EventsExecutor slices, typed', dict(mode='slices', typed=True)),
+    ('two_events', '2 processes, EventsExecutor slices on both sides (as sim and servo), raw',
+     dict(mode='slices', remote='slices')),
+    ('two_events_pinned', '2 processes, as above, pinned (CPU 0 / CPU 1), raw',
+     dict(mode='slices', remote='slices', pin=True)),
+    ('two_single', '2 processes, SingleThreadedExecutor on both sides, raw',
+     dict(mode='single', remote='single')),
+    ('two_typed', '2 processes, EventsExecutor slices on both sides, typed',
+     dict(mode='slices', remote='slices', typed=True)),
 ]
 
 
@@ -574,7 +590,8 @@ GROUPS = [
     ('sim sensors (encoders, IMU, tool pose)', lambda f, n: f.endswith('flexbot_sim/sensors.py')
      or n == '_quat_xyzw'),
     ('CDR pack/unpack of the messages (cdr.py)', _in('flexbot_sim/cdr.py')),
-    ('rclpy publish (DDS write; intra-process delivery)', _in('rclpy/publisher.py')),
+    ('rclpy publish (DDS write; intra-process delivery)', lambda f, n: f.endswith(
+        'rclpy/publisher.py') or 'publish_raw' in n),
     ('servo core update (servo_core, cascade)', _in(
         'flexbot_control/servo_core.py', 'flexbot_control/cascade.py', 'flexbot_control/dob.py',
         'flexbot_control/feedforward.py', 'flexbot_control/excitation.py')),
@@ -599,9 +616,9 @@ def _outer_cumtime(stats, pred):
 
 
 def run_cprofile(domain, mode):
-    log(f'\n[4a] cProfile of the composed loop thread ({COMPOSED_LABEL[mode]}), one 10 s '
+    log(f'\n[4a] cProfile of the composed loop thread (coupling direct), one 10 s '
         f'iteration (domain {domain})')
-    stack = ComposedStack(domain, mode, profile=True)
+    stack = ComposedStack(domain, mode, profile=True, coupling='direct')
     client = Client(domain)
     try:
         wait_for(lambda: client.run.wait_for_service(0.1), 30.0, what='servo/run_iteration')
@@ -665,8 +682,8 @@ def classify_stack(frames):
 
 def run_pyspy(domain, mode, pyspy, log_dir, us_per_sample, seconds=5, rate=100):
     log(f'\n[4b] py-spy --native sampling ({rate} Hz, {seconds:g} s) of the composed loop thread '
-        f'({COMPOSED_LABEL[mode]}) during an iteration (domain {domain})')
-    stack = ComposedStack(domain, mode)
+        f'(coupling direct) during an iteration (domain {domain})')
+    stack = ComposedStack(domain, mode, coupling='direct')
     client = Client(domain)
     out_file = os.path.join(log_dir, 'pyspy.txt')
     spy = None
@@ -758,9 +775,9 @@ def find_pyspy():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--domain', type=int, default=91, help='first ROS_DOMAIN_ID (uses 5)')
+    ap.add_argument('--domain', type=int, default=91, help='first ROS_DOMAIN_ID (uses 7)')
     ap.add_argument('--iterations', type=int, default=2,
-                    help='iterations per setup (and rounds of the in-process ping-pong)')
+                    help='iterations per setup (and rounds of the ping-pongs)')
     ap.add_argument('--pingpong-seconds', type=float, default=2.0)
     ap.add_argument('--no-py-spy', action='store_true', help='skip the native py-spy profile')
     args = ap.parse_args()
@@ -772,35 +789,39 @@ def main():
     log(f'task: explicit JointTrajectory, 10 s at {RATE:g} Hz (20,001 samples) after the '
         'servo\'s 200 settle samples; IMU, ground truth and /clock published every sample')
     d = args.domain
-    # EventsExecutor.spin() is not among the loop's modes: it busy-waits (bench_echo.py) and a
-    # loop re-entering it after a mode switch stalls for good; the two-process ping-pong shows
-    # what it does to a separate servo
-    modes = ('slices', 'future')
-    composed = run_composed(d, modes, args.iterations)
-    separate = run_separate(d + 1, args.iterations, log_dir)
-    pp = run_pingpongs(d + 2, args.pingpong_seconds, log_dir, modes, args.iterations)
-    prof = run_cprofile(d + 3, 'slices')
+    composed = {c: run_composed(d + k, c, args.iterations)
+                for k, c in enumerate(('direct', 'topics'))}
+    separate = {pin: run_separate(d + 2 + k, args.iterations, log_dir, pinned=pin)
+                for k, pin in enumerate((False, True))}
+    pp = run_pingpongs(d + 4, args.pingpong_seconds, log_dir, ('slices',), args.iterations)
+    prof = run_cprofile(d + 5, 'slices')
     pyspy = None if args.no_py_spy else find_pyspy()
     if pyspy:
         try:
-            run_pyspy(d + 4, 'slices', pyspy, log_dir,
-                      1e6 / best_rate(composed['slices'], 'samples'))
+            run_pyspy(d + 6, 'slices', pyspy, log_dir,
+                      1e6 / best_rate(composed['direct'], 'samples'))
         except Exception as exc:  # noqa: BLE001 - optional
             log(f'  py-spy profile failed: {exc}')
     else:
         log('\n[4b] py-spy not found (.venv/bin/pip install py-spy): native profile skipped')
     ff = run_feedforward()
 
-    short = {'slices': 'spin_until_shutdown (as stack.main)',
-             'future': 'spin_until_future_complete loop'}
-    rows = [(f'composed, {short[m]}', best_rate(composed[m], 'samples'), pp['in_' + m],
-             TARGET['composed']) for m in modes]
-    rows.append(('separate, ros2 run sim + ros2 run servo',
-                 best_rate(separate, 'status_samples_per_s'), pp['two_slices'],
-                 TARGET['separate']))
-    log('\nSUMMARY (best of each setup\'s iterations and of the ping-pong rounds; samples/s of the lockstep loop while '
-        'run_iteration ran; ratio = samples/s / round trips/s of the ping-pong of the same kind: '
-        'raw CDR JointState, stream QoS, the same executors and spin)')
+    rows = [('composed, coupling direct (stack default)', best_rate(composed['direct'],
+                                                                   'samples'),
+             pp['in_slices'], TARGET['composed']),
+            ('composed, coupling topics', best_rate(composed['topics'], 'samples'),
+             pp['in_slices'], TARGET['composed']),
+            ('separate, ros2 run sim + servo, not pinned',
+             best_rate(separate[False], 'status_samples_per_s'), pp['two_events'],
+             TARGET['separate']),
+            ('separate, pinned (cpu_affinity [0] / [1])',
+             best_rate(separate[True], 'status_samples_per_s'), pp['two_events_pinned'],
+             TARGET['separate'])]
+    log('\nSUMMARY (best of each setup\'s iterations and of the ping-pong rounds; samples/s of '
+        'the lockstep loop while run_iteration ran; ratio = samples/s / round trips/s of the '
+        'bare ping-pong of the same kind: raw CDR JointState, stream QoS, the same executors, '
+        'spin and pinning; the direct coupling makes no DDS round trip per sample, so its '
+        'ratio is to the round trip it replaces)')
     cols = ('setup', 'samples/s', 'real-time factor', 'ping-pong rt/s', 'ratio', 'target', 'met')
     widths = (42, 9, 16, 14, 5, 7, 3)
     log('| ' + ' | '.join(c.ljust(w) if i == 0 else c.rjust(w)
@@ -813,18 +834,15 @@ def main():
                 f'>= {target:g}x', met)
         log('| ' + ' | '.join(v.ljust(w) if i == 0 else v.rjust(w)
                               for i, (v, w) in enumerate(zip(vals, widths))) + ' |')
-    it_rtf = {m: max(it['task_samples'] / it['wall'] for it in its) / RATE
-              for m, its in list(composed.items()) + [('separate', separate)]
-              if its}
+    groups = [(f'composed {c}', its) for c, its in composed.items()] + [
+        (f'separate {"pinned" if p else "not pinned"}', its) for p, its in separate.items()]
     log('whole run_iteration call incl. reset and settle (10 s of task / call wall): '
-        + ', '.join(f'{m} {v:.2f}x' for m, v in it_rtf.items()))
-    log(f'typed-message ping-pong (DESIGN.md section 5 kind): in-process {pp["in_typed"]:,.0f} '
-        f'rt/s, two processes {pp["two_typed"]:,.0f} rt/s; two processes Single<->Single raw '
-        f'{pp["two_single"]:,.0f}, Single<->Events spin_until_future_complete loop raw '
-        f'{pp["two_future"]:,.0f}, Events<->Events both s_u_f_c loops raw '
-        f'{pp["two_future_future"]:,.0f}, Single<->EventsExecutor.spin() raw '
-        f'{pp["two_spin"]:,.0f} rt/s')
-    log(f'cProfile\'d loop: {prof["samples"] / prof["wall"]:,.0f} samples/s')
+        + ', '.join(f'{label} {max(it["task_samples"] / it["wall"] for it in its) / RATE:.2f}x'
+                    for label, its in groups if its))
+    log(f'ping-pong for reference: in-process typed {pp["in_typed"]:,.0f} rt/s (DESIGN.md '
+        f'section 5 kind), two processes typed {pp["two_typed"]:,.0f}, two processes '
+        f'SingleThreadedExecutor raw {pp["two_single"]:,.0f} rt/s')
+    log(f'cProfile\'d loop (direct): {prof["samples"] / prof["wall"]:,.0f} samples/s')
     log(f'feedforward, 4,000 samples x 6 joints: {ff:.2f} ms median (target < 20 ms: '
         f'{"met" if ff < 20 else "NOT met"})')
     log(f'total bench time {time.perf_counter() - t_start:.0f} s')

@@ -121,3 +121,30 @@ def test_a_coupled_controller_without_a_finite_torque_brakes_the_sim(ros_env):
         assert r.success, r.message
     finally:
         graph.close()
+
+
+def test_cpu_affinity_parameter_pins_or_refuses(ros_env):
+    import os
+
+    from rclpy.parameter import Parameter
+
+    from flexbot_control.servo_node import ServoLoop
+    from flexbot_sim.sim_node import SimNode
+    graph = InProcessGraph(int(ros_env['ROS_DOMAIN_ID']))
+    before = os.sched_getaffinity(0)
+    try:
+        with pytest.raises(ValueError, match='no CPU'):
+            SimNode(context=graph.context,
+                    parameter_overrides=[Parameter('cpu_affinity', value=[os.cpu_count()])])
+        assert os.sched_getaffinity(0) == before            # refused: nothing changed
+        cpu = max(before)
+        loop = graph.add(ServoLoop(context=graph.context, subscribe_samples=False,
+                                   parameter_overrides=[Parameter('cpu_affinity', value=[cpu])]))
+        assert loop.cpus == {cpu} == os.sched_getaffinity(0)
+    finally:
+        graph.close()
+        for tid in os.listdir('/proc/self/task'):
+            try:
+                os.sched_setaffinity(int(tid), before)
+            except OSError:
+                pass

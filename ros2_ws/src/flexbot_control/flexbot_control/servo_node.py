@@ -34,7 +34,8 @@ from flexbot_sim.cdr import CdrTemplate, raw_publisher
 from flexbot_sim.description import build_model
 from flexbot_sim.params import load_robot_params
 from flexbot_sim.sim_node import STREAM_QOS
-from flexbot_sim.spinning import make_loop_executor, spin_until_shutdown  # noqa: F401 (re-export)
+from flexbot_sim.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
+                                  spin_until_shutdown)
 
 
 def _desc(text, **kw):
@@ -68,7 +69,11 @@ class ServoLoop(Node):
                                      '(motor error / N) exceeds this [rad]', read_only=True))
         dp('abort_saturation_time', 0.25, _desc('abort as unstable when a torque stays saturated '
                                                 'this long [s]', read_only=True))
+        dp('cpu_affinity', [-1], _desc('CPUs to pin this process to (all its threads), e.g. '
+                                       '[1]; [-1] or [] = no pinning (see '
+                                       'flexbot_sim.spinning.set_cpu_affinity)', read_only=True))
         gp = self.get_parameter
+        self.cpus = apply_cpu_affinity_parameter(self)
         self.rate = float(gp('rate').value)
         self.dt = 1.0 / self.rate
         self.dt_ns = int(round(1e9 / self.rate))

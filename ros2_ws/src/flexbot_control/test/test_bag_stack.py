@@ -107,7 +107,13 @@ def test_stack_iteration_recorded_completely(tmp_path, monkeypatch):
         assert res.success, res.message
         res = call(RunIteration, '/flexbot/servo/run_iteration', RunIteration.Request())
         assert res.success, res.message
-        for _ in range(30):  # let the last messages arrive
+        # let the result arrive: the recorder shares the executor with the loop, whose slices
+        # queue a few hundred sample messages ahead of it
+        end = time.monotonic() + 20
+        while rec.topic_counts().get('/flexbot/servo/iteration', 0) < 1:
+            executor.spin_once(timeout_sec=0.01)
+            assert time.monotonic() < end, f'result not recorded: {rec.topic_counts()}'
+        for _ in range(30):
             executor.spin_once(timeout_sec=0.01)
         rec.stop_recording()
     finally:

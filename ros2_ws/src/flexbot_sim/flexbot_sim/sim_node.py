@@ -39,7 +39,8 @@ from flexbot_sim.description import urdf_string
 from flexbot_sim.dynamics import FlexibleJointRobot
 from flexbot_sim.params import JOINT_NAMES, load_robot_params
 from flexbot_sim.sensors import MotorEncoders, ToolImu
-from flexbot_sim.spinning import make_loop_executor, spin_until_shutdown
+from flexbot_sim.spinning import (apply_cpu_affinity_parameter, make_loop_executor,
+                                  spin_until_shutdown)
 
 # Sample-stream QoS: reliable with a deep history, so that a recorder or a servo that falls
 # behind for a moment loses nothing (the lockstep loop never has more than one sample in flight).
@@ -87,11 +88,15 @@ class SimNode(Node):
                                                'sample', read_only=True))
         dp('publish_imu', True, _desc('publish the tool IMU every sample', read_only=True))
         dp('brakes_on_start', True, _desc('engage all brakes at start', read_only=True))
+        dp('cpu_affinity', [-1], _desc('CPUs to pin this process to (all its threads), e.g. '
+                                       '[0]; [-1] or [] = no pinning (see '
+                                       'flexbot_sim.spinning.set_cpu_affinity)', read_only=True))
         dp('coupled_slice', 0.004, _desc('in-process coupling (the composed stack), lockstep: '
                                          'wall seconds of samples stepped per executor turn '
                                          'before services, timers and observers run'))
 
         gp = self.get_parameter
+        self.cpus = apply_cpu_affinity_parameter(self)
         self.rate = float(gp('rate').value)
         self.mode = str(gp('mode').value)
         if self.mode not in ('lockstep', 'realtime'):
@@ -236,21 +241,33 @@ class SimNode(Node):
         return ns // 1_000_000_000, ns % 1_000_000_000
 
     def publish_sample(self):
-        """Publish every sensor for sample self.k (the robot's current state)."""
+        """Publish every sensor for sample self.k (the robot's current state).
+
+        Order: what a servo needs for its answer first (load joint states, then the encoders,
+        its cue in lockstep), then the IMU, the tool pose and /clock, which a separate servo
+        process answers meanwhile on the other core."""
         sec, nsec = self.stamp_of(self.k)
         r = self.robot
         raw = self.raw_publish
         pos, vel = self.encoders.read(r.theta, self.dt)
         self._enc_pos, self._enc_vel = pos, vel
+        if self.pub_truth:
+            t = self.t_load
+            t.pack_stamp('header.stamp', sec, nsec)
+            v = self._v_load
+            np.copyto(v[0], r.q)
+            np.copyto(v[1], r.dq)
+            np.multiply(r.tau_applied, r.params.gear_ratio, out=v[2])
+            raw['/flexbot/load/joint_states'](t.tobytes())
         t = self.t_enc
         t.pack_stamp('header.stamp', sec, nsec)
         v = self._v_enc
         np.copyto(v[0], pos)
         np.copyto(v[1], vel)
         np.copyto(v[2], r.tau_applied)
-        if self.pub_clock:
-            self.t_clock.pack_stamp('clock', sec, nsec)
-            raw['/clock'](self.t_clock.tobytes())
+        raw['/flexbot/motor/encoders'](t.tobytes())
+        self.last_sample_wall = time.monotonic()
+        self.awaiting = True
         if self.pub_imu or self.pub_truth:
             gyro, acc = self.imu.read(r.q, r.dq, r.ddq)
         if self.pub_imu:
@@ -260,23 +277,15 @@ class SimNode(Node):
             np.copyto(self._v_imu[1], acc)
             raw['/flexbot/imu'](t.tobytes())
         if self.pub_truth:
-            t = self.t_load
-            t.pack_stamp('header.stamp', sec, nsec)
-            v = self._v_load
-            np.copyto(v[0], r.q)
-            np.copyto(v[1], r.dq)
-            np.multiply(r.tau_applied, r.params.gear_ratio, out=v[2])
-            raw['/flexbot/load/joint_states'](t.tobytes())
             placement = self.imu.data.oMf[self.imu.fid]   # tool0 from the IMU's kinematics
             t = self.t_pose
             t.pack_stamp('header.stamp', sec, nsec)
             np.copyto(self._v_pose[0], placement.translation)
             np.copyto(self._v_pose[1], _quat_xyzw(placement.rotation))
             raw['/flexbot/load/tool_pose'](t.tobytes())
-        # encoders last: in lockstep they are the servo's cue to answer
-        raw['/flexbot/motor/encoders'](self.t_enc.tobytes())
-        self.last_sample_wall = time.monotonic()
-        self.awaiting = True
+        if self.pub_clock:
+            self.t_clock.pack_stamp('clock', sec, nsec)
+            raw['/clock'](self.t_clock.tobytes())
 
     def advance(self):
         """Step the physics one sample with the applied command, then publish the new sample."""

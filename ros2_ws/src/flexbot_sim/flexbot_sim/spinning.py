@@ -8,8 +8,11 @@ therefore spins an ``rclpy.experimental.EventsExecutor``, but not with its ``spi
 rclpy 7.1 wheels that busy-waits holding its queue lock (no timers after the first, no wake-ups
 from other threads, no exit on shutdown; see scripts/bench_loop.py).
 """
+import os
+
 import rclpy
 from rclpy.task import Future
+
 
 
 def spin_until_shutdown(executor, context=None, slice_sec=0.5):
@@ -28,3 +31,44 @@ def make_loop_executor(context=None):
     """The executor of a per-sample loop node (see the module docstring)."""
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
+
+
+def set_cpu_affinity(cpus):
+    """Pin every thread of this process (the executor's, the DDS middleware's) to ``cpus``, as
+    ros2_control's controller manager does with its ``cpu_affinity`` parameter. Empty: leave
+    the affinity alone. Returns the CPU set in effect; ValueError names CPUs this process may
+    not use.
+
+    Why: a sim and a servo in separate processes alternate every sample, each waking the
+    other through the middleware's threads; on this 2-vCPU machine keeping each process on its
+    own CPU made that loop about 1.2-1.3x faster (scripts/bench_loop.py prints both)."""
+    cpus = [int(c) for c in cpus]
+    if not cpus:
+        return set(os.sched_getaffinity(0))
+    n = os.cpu_count() or 1
+    bad = sorted(c for c in set(cpus) if not 0 <= c < n)
+    if bad:
+        raise ValueError(f'cpu_affinity {cpus}: no CPU {bad} on this machine (CPUs 0..{n - 1})')
+    try:
+        os.sched_setaffinity(0, cpus)          # the calling thread first: checks the cpuset
+    except OSError as exc:
+        raise ValueError(f'cpu_affinity {cpus} not allowed here: {exc}') from None
+    for tid in os.listdir('/proc/self/task'):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except (ProcessLookupError, PermissionError):  # a thread that just ended
+            pass
+    return set(os.sched_getaffinity(0))
+
+
+def apply_cpu_affinity_parameter(node):
+    """Read the node's declared ``cpu_affinity`` parameter ([-1] or [] = leave alone) and pin
+    the process (:func:`set_cpu_affinity`); logs what it did. Returns the CPUs in effect."""
+    cpus = [int(c) for c in node.get_parameter('cpu_affinity').value]
+    if cpus in ([], [-1]):
+        return set_cpu_affinity([])
+    if any(c < 0 for c in cpus):
+        raise ValueError(f'cpu_affinity must list CPU numbers >= 0 (or be [-1]), got {cpus}')
+    now = set_cpu_affinity(cpus)
+    node.get_logger().info(f'pinned to CPUs {sorted(now)} (cpu_affinity)')
+    return now
