@@ -181,19 +181,29 @@ def test_sim_and_servo_survive_each_other_restarting(processes, graph):
     os.killpg(servo.pid, signal.SIGKILL)
     servo.wait(timeout=10)
     servo = processes.start(['ros2', 'run', 'flexbot_control', 'servo'])
-    # a client that comes with the new server (its own participant)
+    # the same client lives on: a request sent before it has discovered the new server goes to
+    # the dead one (its participant is not timed out yet) and is lost, so it asks again until
+    # answered (here within about 2 s of the new server's start)
+    def answered():
+        fut = st.call_async(SetTrajectory.Request(task='step:joint_1'))
+        try:
+            wait_for(fut.done, 2.0, what='an answer of the restarted servo')
+        except TimeoutError:
+            st.remove_pending_request(fut)
+            return None
+        return fut.result()
+    r = wait_for(answered, 60, what='the restarted servo', period=0.0)
+    assert r.success, r.message
+    r = graph.call(run, RunIteration.Request(), timeout=120)
+    assert r.success, r.message
+    assert r.result.cost == pytest.approx(cost, rel=1e-9)
+    # and a client that comes with the new server (its own participant) is served at once
     from harness import InProcessGraph
     g2 = InProcessGraph(graph.domain_id)
     try:
         node2 = g2.create_node('restart_client2')
-        st = node2.create_client(SetTrajectory, '/flexbot/servo/set_trajectory')
-        run = node2.create_client(RunIteration, '/flexbot/servo/run_iteration')
-        wait_for(lambda: st.wait_for_service(timeout_sec=1.0), 60, what='the restarted servo')
-        r = g2.call(st, SetTrajectory.Request(task='step:joint_1'), timeout=30)
-        assert r.success, r.message
-        r = g2.call(run, RunIteration.Request(), timeout=120)
-        assert r.success, r.message
-        assert r.result.cost == pytest.approx(cost, rel=1e-9)
+        get = node2.create_client(GetGains, '/flexbot/servo/get_gains')
+        assert g2.call(get, GetGains.Request(), timeout=30).success
     finally:
         g2.close()
     assert sim.poll() is None and servo.poll() is None

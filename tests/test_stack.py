@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from flexbot_msgs.msg import MotorCommand
+from flexbot_msgs.msg import MotorCommand, SimStatus
 from flexbot_msgs.srv import Reset, RunIteration, SetTrajectory
 
 from harness import InProcessGraph, allocate_domain_id, wait_for
@@ -36,6 +36,9 @@ class Stack:
             self.commands = []
             self.client.create_subscription(MotorCommand, '/flexbot/motor/command',
                                             self.commands.append, 10000)
+            self.status = []
+            self.client.create_subscription(SimStatus, '/flexbot/sim/status',
+                                            self.status.append, 100)
         except Exception:
             self.close()
             raise
@@ -67,6 +70,10 @@ def run_arc(coupling):
             return sum(t0 <= c.header.stamp.sec * 10**9 + c.header.stamp.nanosec <= t1
                        for c in list(stack.commands))
         wait_for(lambda: seen() == res.samples, 10.0, what=f'{res.samples} commands')
+        if coupling == 'direct':        # the coupled sim never waits for a command
+            wait_for(lambda: stack.status, 5.0, what='a sim status')
+            assert stack.status[-1].state == 'running', stack.status[-1]
+            assert stack.status[-1].missing_commands == 0
         return res
     finally:
         stack.close()

@@ -19,6 +19,7 @@ import math
 import time
 
 import numpy as np
+import pinocchio as pin
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from flexbot_msgs.msg import MotorCommand, SimStatus
@@ -548,8 +549,8 @@ class SimNode(Node):
         s.mode = self.mode
         if self.robot.brakes.all() and self.free_running:
             s.state = 'timeout' if 'timeout' in self.message else 'braked'
-        elif self.free_running:
-            s.state = 'running'
+        elif self.free_running or self._controller is not None:
+            s.state = 'running'          # (a coupled controller answers every sample at once)
         else:
             s.state = 'waiting' if self.awaiting else 'running'
         s.sim_time = self.k * self.dt
@@ -571,7 +572,6 @@ class SimNode(Node):
 
 def _quat_xyzw(R):
     """Unit quaternion (x, y, z, w) of a rotation matrix, as a float64 array."""
-    import pinocchio as pin
     return pin.Quaternion(R).coeffs()
 
 
