@@ -70,6 +70,7 @@ class ServoCore:
         self.model = model
         self.data = model.createData()
         self.dt = float(dt)
+        self._dt_ns = int(round(self.dt * 1e9))
         self.N = np.asarray(params.gear_ratio, dtype=float)
         self.torque_limit = np.asarray(params.torque_limit, dtype=float)
         self.w1, self.w2 = float(w1), float(w2)
@@ -274,7 +275,11 @@ class ServoCore:
             raise ValueError(f'an iteration is already {self.state}')
         T = len(self.task.traj)
         self._run_task = self.task
-        self.rec = {k: np.zeros((T, 6)) for k in ('theta', 'dtheta', 'tau', 'q')}
+        self.rec = {k: np.zeros((T, 6)) for k in ('theta', 'dtheta', 'tau')}
+        self.rec['q'] = np.full((T, 6), np.nan)       # ground truth, as it arrives
+        self._have_q = np.zeros(T, dtype=bool)
+        self._pending_load = {}
+        self.start_stamp_ns = None
         self._saved_gains = None
         if self.task.gains is not None:
             self._saved_gains = self.gains()
@@ -321,16 +326,21 @@ class ServoCore:
             self.start_stamp_ns = stamp_ns
             self.controller.reset()
             self.i = 0
-            return self._run_sample(theta, dtheta, q_load)
+            u = self._run_sample(theta, dtheta, q_load)
+            self._flush_pending_load()
+            return u
         if self.state == 'armed':
             t0 = self._run_task.theta_ref[0]
             np.subtract(theta, t0, out=self._e)
             np.divide(self._e, self.N, out=self._e)
             if np.max(np.abs(self._e)) < self.start_tolerance:
                 self.state = 'running'
+                self.start_stamp_ns = stamp_ns
                 self.controller.reset()
                 self.i = 0
-                return self._run_sample(theta, dtheta, q_load)
+                u = self._run_sample(theta, dtheta, q_load)
+                self._flush_pending_load()
+                return u
         if self._hold_theta is None:
             self._hold_theta = np.array(theta, dtype=float)
             self._hold_ff = gravity_feedforward(self.model, self._hold_theta / self.N, self.N,
@@ -350,6 +360,7 @@ class ServoCore:
         rec['tau'][i] = u
         if q_load is not None:
             rec['q'][i] = q_load
+            self._have_q[i] = True
         self.i = i + 1
         # safety: load-side error (from the motor side), sustained saturation, position
         # limits; every sample, so in place on preallocated buffers and with ufunc reductions
@@ -364,14 +375,7 @@ class ServoCore:
         np.greater_equal(self._qt, self.torque_limit, out=sat)
         np.add(run, 1, out=run)
         np.multiply(run, sat, out=run)           # consecutive saturated samples per joint
-        if q_load is not None:
-            qt = self._qt
-            np.subtract(q_load, self._q_mid, out=qt)
-            np.abs(qt, out=qt)
-            np.subtract(qt, self._q_half, out=qt)
-            beyond = _max(qt) > 0.0
-        else:
-            beyond = False
+        beyond = q_load is not None and self._beyond_limits(q_load)
         if not err < self.abort_error:   # also catches NaN
             j = int(np.nanargmax(e)) if np.isfinite(err) else 0
             self._finish('unstable', f'aborted at {i * self.dt:.3f} s: {JOINT_NAMES[j]} '
@@ -387,6 +391,49 @@ class ServoCore:
             self._finish('ok', f'{self.i} samples ({self.i * self.dt:.3f} s)')
         return u
 
+    def _beyond_limits(self, q_load):
+        qt = self._qt
+        np.subtract(q_load, self._q_mid, out=qt)
+        np.abs(qt, out=qt)
+        np.subtract(qt, self._q_half, out=qt)
+        return _max(qt) > 0.0
+
+    def record_load(self, stamp_ns, q_load):
+        """Ground truth of one sample that arrives on its own (the load joint-state topic,
+        published after the encoders so that a separate servo answers first): stored by its
+        stamp in the armed, running or last iteration, and checked against the position limits
+        while running ('limit' ends the iteration at the sample it arrives in, at most a sample
+        or two after the one it belongs to). Samples from before the start are ignored; those
+        that arrive while armed are kept until the start stamp is known."""
+        if self.rec is None:
+            return
+        start = self.start_stamp_ns
+        if start is None:
+            if self.state == 'armed':
+                pend = self._pending_load
+                pend[int(stamp_ns)] = np.array(q_load, dtype=float)
+                if len(pend) > 64:
+                    del pend[min(pend)]
+            return
+        idx, rem = divmod(int(stamp_ns) - start, self._dt_ns)
+        if rem or idx < 0 or idx >= len(self._have_q):
+            return
+        self.rec['q'][idx] = q_load
+        self._have_q[idx] = True
+        if self.state == 'running' and self._beyond_limits(q_load):
+            j = int(np.argmax(self._qt))
+            self._finish('limit', f'aborted at {self.i * self.dt:.3f} s: {JOINT_NAMES[j]} '
+                         f'reached its position limit at {idx * self.dt:.3f} s')
+
+    def _flush_pending_load(self):
+        pend, self._pending_load = self._pending_load, {}
+        for stamp in sorted(pend):
+            self.record_load(stamp, pend[stamp])
+
+    def load_complete(self):
+        """True when the ground truth of every sample of the last iteration has arrived."""
+        return self.rec is None or bool(self._have_q[:self.n_run].all())
+
     def result(self, include_signals=False):
         """Metrics of the last finished iteration (eq. 3.27 and error norms) and its signals."""
         n = self.n_run
@@ -400,8 +447,11 @@ class ServoCore:
         if n == 0:
             m = None
         else:
+            # load-side norms only with the ground truth of every sample (else NaN)
+            whole = bool(self._have_q[:n].all())
             m = iteration_metrics(task.theta_ref[:n], task.dtheta_ref[:n], rec['theta'][:n],
-                                  rec['dtheta'][:n], task.traj.q[:n], rec['q'][:n],
+                                  rec['dtheta'][:n], task.traj.q[:n] if whole else None,
+                                  rec['q'][:n] if whole else None,
                                   rec['tau'][:n], self.torque_limit, self.w1, self.w2)
         out = {'status': self.status, 'message': self.message, 'samples': n,
                'metrics': m, 'task': task.name, 'mode': self.mode, 'iteration': self.iterations}

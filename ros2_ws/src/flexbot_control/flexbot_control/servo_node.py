@@ -98,7 +98,8 @@ class ServoLoop(Node):
         self.samples = 0
         self.last_theta = None
         self._q_load = np.zeros(6)
-        self._have_load = False
+        self._dq_load = np.zeros(6)
+        self.last_load_wall = -1e9
         self.last_stamp_ns = -1
         self.last_sample_wall = -1e9
         self._theta = np.zeros(6)
@@ -140,8 +141,22 @@ class ServoLoop(Node):
         return msg.header.stamp.sec, msg.header.stamp.nanosec
 
     def on_load(self, data):
-        if self._decode_joint_state(data, self._q_load, self._dtheta) is not None:
-            self._have_load = True
+        """Ground truth of a sample: published after its encoders (the servo answers first),
+        recorded by its stamp."""
+        stamp = self._decode_joint_state(data, self._q_load, self._dq_load)
+        if stamp is None or not math.isfinite(np.add.reduce(self._q_load)):
+            return
+        self.last_load_wall = time.monotonic()
+        with self.lock:
+            was_running = self.core.state == 'running'
+            self.core.record_load(stamp[0] * 1_000_000_000 + stamp[1], self._q_load)
+            done = was_running and self.core.state == 'idle'
+        if done:                                  # a load sample beyond a limit ended it
+            self.finished.set()
+
+    def receiving_ground_truth(self, within=0.5):
+        """True if a load joint-state sample arrived in the last `within` seconds."""
+        return time.monotonic() - self.last_load_wall < within
 
     def on_encoders(self, data):
         stamp = self._decode_joint_state(data, self._theta, self._dtheta)
@@ -149,10 +164,11 @@ class ServoLoop(Node):
             self.last_stamp_ns = stamp[0] * 1_000_000_000 + stamp[1]
             self.last_sample_wall = time.monotonic()
         # a NaN or inf anywhere makes the sums non-finite: one check, no temporaries
-        if stamp is None or not math.isfinite(self._theta.sum() + self._dtheta.sum()):
+        if stamp is None or not math.isfinite(np.add.reduce(self._theta)
+                                              + np.add.reduce(self._dtheta)):
             return        # not a sample of this robot: no answer (the sim times out, brakes)
-        self._update(stamp[0], stamp[1], self._theta, self._dtheta,
-                     self._q_load if self._have_load else None)
+        # the ground truth of this sample comes after it (on_load records it by its stamp)
+        self._update(stamp[0], stamp[1], self._theta, self._dtheta, None)
 
     def answer(self, sec, nanosec, theta, dtheta, q_load=None):
         """A sample handed over in process (stamp, motor position and velocity, ground-truth
@@ -450,6 +466,11 @@ class ServoSupervisor(Node):
 
     def _respond(self, response, request, t_wall):
         core = self.core
+        # the ground truth of the last samples arrives after their encoders: wait for it
+        deadline = time.monotonic() + 1.0
+        while (self.loop.receiving_ground_truth() and not core.load_complete()
+               and time.monotonic() < deadline):
+            time.sleep(0.002)
         with self.loop.lock:
             res = core.result(include_signals=True)
         if res['status'] in ('unstable', 'limit'):

@@ -353,3 +353,72 @@ def test_a_load_position_beyond_its_limit_aborts_as_limit(setup):
     q[4] = p.position_upper[4]
     _feed(core, theta, q, 20)
     assert core.state == 'running'
+
+
+def test_ground_truth_arriving_on_its_own_is_recorded_by_stamp(setup):
+    """The load joint states of a separate sim come after the encoders (record_load): the
+    result equals that of the same samples handed over with the encoders."""
+    p, model, traj = setup
+    dt_ns = int(round(DT * 1e9))
+    robot = FlexibleJointRobot(p, dt=DT, q0=traj.q[0])
+    enc = MotorEncoders(p)
+    enc.reset(robot.theta)
+    stream = []                                   # (stamp, theta, dtheta, q) of each sample
+    k = 0
+    ref = ServoCore(p, model, DT)
+    ref.load_trajectory(traj, 'arc:joint_1')
+    ref.arm(wait_for_stamp=True)
+    ref.start_at(5 * dt_ns)
+    while k == 0 or ref.state != 'idle':
+        theta, dtheta = enc.read(robot.theta, DT)
+        stream.append((k * dt_ns, theta.copy(), dtheta.copy(), robot.q.copy()))
+        u = ref.update(theta, dtheta, robot.q, k * dt_ns)
+        robot.step(u, DT)
+        k += 1
+    expected = ref.result()
+    assert expected['status'] == 'ok'
+    # the same samples, ground truth apart: one sample late, the first ones early (while armed)
+    core = ServoCore(p, model, DT)
+    core.load_trajectory(traj, 'arc:joint_1')
+    core.arm(wait_for_stamp=True)
+    for stamp, _, _, q in stream[:8]:
+        core.record_load(stamp, q)                # before their encoders: kept while armed
+    core.start_at(5 * dt_ns)
+    for n, (stamp, theta, dtheta, q) in enumerate(stream):
+        core.update(theta, dtheta, None, stamp)
+        if n - 1 >= 8:
+            core.record_load(*stream[n - 1][::3])
+    assert not core.load_complete()
+    core.record_load(stream[-1][0], stream[-1][3])
+    assert core.load_complete()
+    got = core.result()
+    assert got['status'] == 'ok' and got['samples'] == expected['samples']
+    for key in ('cost', 'load_rms', 'load_max', 'motor_rms'):
+        np.testing.assert_array_equal(got['metrics'][key], expected['metrics'][key])
+
+
+def test_ground_truth_missing_gives_nan_load_norms_and_a_late_limit_aborts(setup):
+    p, model, traj = setup
+    dt_ns = int(round(DT * 1e9))
+    core = ServoCore(p, model, DT)
+    core.load_trajectory(traj, 'arc:joint_1')
+    core.arm(wait_for_stamp=True)
+    core.start_at(0)
+    theta = core.task.theta_ref[0].copy()
+    q = core.task.traj.q[0].copy()
+    for k in range(30):
+        core.update(theta, np.zeros(6), None, k * dt_ns)
+    core.record_load(3 * dt_ns, q)
+    core.record_load(3 * dt_ns + 1, q)            # not a sample stamp: ignored
+    core.abort('aborted', 'test')
+    m = core.result()['metrics']
+    assert np.isnan(m['load_rms']).all() and np.isfinite(m['cost'])
+    # a ground-truth sample beyond a limit ends a running iteration as 'limit'
+    core.arm(wait_for_stamp=True)
+    core.start_at(100 * dt_ns)
+    for k in range(100, 110):
+        core.update(theta, np.zeros(6), None, k * dt_ns)
+    bad = q.copy()
+    bad[2] = p.position_upper[2] + 1e-3
+    core.record_load(104 * dt_ns, bad)
+    assert core.status == 'limit' and 'joint_3' in core.message, core.message

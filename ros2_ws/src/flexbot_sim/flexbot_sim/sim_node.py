@@ -244,22 +244,14 @@ class SimNode(Node):
     def publish_sample(self):
         """Publish every sensor for sample self.k (the robot's current state).
 
-        Order: what a servo needs for its answer first (load joint states, then the encoders,
-        its cue in lockstep), then the IMU, the tool pose and /clock, which a separate servo
-        process answers meanwhile on the other core."""
+        Order: the encoders first (a servo's cue to answer, in lockstep), then the ground truth,
+        the IMU and /clock, which the sim packs and sends while a separate servo process
+        answers on the other core (the servo records the ground truth by its stamp)."""
         sec, nsec = self.stamp_of(self.k)
         r = self.robot
         raw = self.raw_publish
         pos, vel = self.encoders.read(r.theta, self.dt)
         self._enc_pos, self._enc_vel = pos, vel
-        if self.pub_truth:
-            t = self.t_load
-            t.pack_stamp('header.stamp', sec, nsec)
-            v = self._v_load
-            np.copyto(v[0], r.q)
-            np.copyto(v[1], r.dq)
-            np.multiply(r.tau_applied, r.params.gear_ratio, out=v[2])
-            raw['/flexbot/load/joint_states'](t.tobytes())
         t = self.t_enc
         t.pack_stamp('header.stamp', sec, nsec)
         v = self._v_enc
@@ -269,6 +261,14 @@ class SimNode(Node):
         raw['/flexbot/motor/encoders'](t.tobytes())
         self.last_sample_wall = time.monotonic()
         self.awaiting = True
+        if self.pub_truth:
+            t = self.t_load
+            t.pack_stamp('header.stamp', sec, nsec)
+            v = self._v_load
+            np.copyto(v[0], r.q)
+            np.copyto(v[1], r.dq)
+            np.multiply(r.tau_applied, r.params.gear_ratio, out=v[2])
+            raw['/flexbot/load/joint_states'](t.tobytes())
         if self.pub_imu or self.pub_truth:
             gyro, acc = self.imu.read(r.q, r.dq, r.ddq)
         if self.pub_imu:
@@ -325,7 +325,7 @@ class SimNode(Node):
         the brakes on) when it gives none or a non-finite one."""
         sec, nsec = self.stamp_of(self.k)
         u = self._controller.answer(sec, nsec, self._enc_pos, self._enc_vel, self.robot.q)
-        if u is None or not math.isfinite(u.sum()):
+        if u is None or not math.isfinite(np.add.reduce(u)):
             self._reject('the coupled controller gave no finite torque')
             self.robot.set_brakes(np.ones(6, dtype=bool))
             self.tau[:] = 0.0
@@ -379,7 +379,7 @@ class SimNode(Node):
                 torque = torque[order]
             self._cmd_buf[:] = torque
             names_ok = True
-        if not names_ok or not math.isfinite(self._cmd_buf.sum()):   # NaN/inf propagate
+        if not names_ok or not math.isfinite(np.add.reduce(self._cmd_buf)):   # NaN/inf propagate
             raise ValueError('command has non-finite torques')
         return sec, nsec, self._cmd_buf
 
