@@ -312,8 +312,11 @@ class ServoCore:
             self._saved_gains = None
 
     def update(self, theta, dtheta, q_load=None, stamp_ns=None):
-        """One servo sample (hot path): motor torque [N m] for the measured motor state, or
-        None while armed and waiting for the start stamp (see :meth:`arm`)."""
+        """One servo sample (hot path): the motor torque [N m] for the measured motor state
+        (while armed and waiting for the start stamp: the start's feedforward, see :meth:`arm`).
+        ``q_load``: the ground truth of this sample when it comes with it (the in-process
+        coupling), else None and :meth:`record_load` files it when it arrives; ``stamp_ns``: the
+        sample's stamp."""
         if self.state == 'running':
             return self._run_sample(theta, dtheta, q_load)
         if self.state == 'armed' and self._wait_stamp:
