@@ -155,3 +155,20 @@ def test_cpu_affinity_parameter_pins_or_refuses(ros_env):
                 os.sched_setaffinity(int(tid), before)
             except OSError:
                 pass
+
+
+@pytest.mark.parametrize('argv, says', [
+    (['ros2', 'run', 'flexbot_sim', 'sim', '--ros-args', '-p', 'cpu_affinity:=[99]'],
+     'no CPU [99]'),
+    (['ros2', 'run', 'flexbot_control', 'servo', '--ros-args', '-p',
+      'gains_preset:=table_9_9'], "gains_preset 'table_9_9' unknown"),
+    (['ros2', 'run', 'flexbot_control', 'stack', '--no-recorder', '--ros-args', '-p',
+      'sim:mode:=fast'], "mode must be 'lockstep' or 'realtime'"),
+])
+def test_a_bad_start_parameter_exits_2_saying_which(processes, argv, says):
+    proc = processes.start(argv)
+    wait_for(lambda: proc.poll() is not None, 60.0, what=f'{argv[2:4]} to exit')
+    out = processes.output(proc)
+    assert proc.returncode == 2, out
+    assert 'cannot start' in out and says in out, out
+    assert 'Traceback' not in out, out

@@ -10,6 +10,7 @@
   runs the task sample by sample.
 """
 import math
+import sys
 import threading
 import time
 
@@ -581,6 +582,13 @@ def main(args=None):
     try:
         loop = ServoLoop()
         supervisor = ServoSupervisor(loop)
+    except ValueError as exc:                   # a bad parameter: say which, exit 2
+        rclpy.logging.get_logger('servo').fatal(f'cannot start: {exc}')
+        if loop is not None:
+            loop.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+    try:
         sup_exec, _ = spin_supervisor(supervisor)
         executor = make_loop_executor()
         executor.add_node(loop)
@@ -594,7 +602,8 @@ def main(args=None):
             if n is not None:
                 n.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -81,8 +81,12 @@ def main(args=None):
     rclpy.init(args=args)
     nodes, supervisor, sup_exec = [], None, None
     try:
-        nodes, supervisor = build_stack(with_recorder=not opts.no_recorder, record=opts.record,
-                                        coupling=opts.coupling)
+        try:
+            nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,
+                                            record=opts.record, coupling=opts.coupling)
+        except ValueError as exc:               # a bad parameter: say which, exit 2
+            rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
+            return 2
         sup_exec, _ = spin_supervisor(supervisor)
         executor = make_loop_executor()
         for n in nodes:

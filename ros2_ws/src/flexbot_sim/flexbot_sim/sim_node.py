@@ -16,6 +16,7 @@ length, name unknown joints or carry a stale stamp are rejected and counted; the
 command (or the brakes) holds.
 """
 import math
+import sys
 import time
 
 import numpy as np
@@ -580,6 +581,11 @@ def main(args=None):
     node = None
     try:
         node = SimNode()
+    except ValueError as exc:                   # a bad parameter: say which, exit 2
+        rclpy.logging.get_logger('sim').fatal(f'cannot start: {exc}')
+        rclpy.try_shutdown()
+        return 2
+    try:
         executor = make_loop_executor()
         executor.add_node(node)
         spin_until_shutdown(executor)
@@ -592,7 +598,8 @@ def main(args=None):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
