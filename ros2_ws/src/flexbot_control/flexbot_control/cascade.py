@@ -136,6 +136,8 @@ def validate_torque_limit(torque_limit, n: int = N_JOINTS) -> np.ndarray:
     return lim
 
 
+_any = np.logical_or.reduce     # the ufunc reduction, without ndarray.any's wrappers
+
 class PPICascade:
     """Vectorised discrete P-PI cascade of eq 2.12 with torque limits and conditional-integration
     anti-windup (see the module docstring for the discretisation).
@@ -228,13 +230,16 @@ class PPICascade:
         hold = self._hold
         btmp = self._btmp
         tmp2 = self._tmp2
-        np.multiply(tmp, ev, out=tmp2)
-        np.greater(tmp2, 0.0, out=hold)
         np.abs(tmp, out=tmp2)
         np.greater(tmp2, self.torque_limit, out=btmp)
-        np.logical_and(hold, btmp, out=hold)
-        np.logical_not(hold, out=btmp)
-        np.copyto(self.integral, zc, where=btmp)
+        if _any(btmp):                       # some joint beyond its limit: hold selectively
+            np.multiply(tmp, ev, out=tmp2)
+            np.greater(tmp2, 0.0, out=hold)
+            np.logical_and(hold, btmp, out=hold)
+            np.logical_not(hold, out=btmp)
+            np.copyto(self.integral, zc, where=btmp)
+        else:                                # the usual case: accept the candidate
+            np.copyto(self.integral, zc)
         # clipping as two ufuncs: np.clip's Python wrappers cost more than the work here
         np.maximum(self.integral, self._neg_limit, out=self.integral)
         np.minimum(self.integral, self.torque_limit, out=self.integral)

@@ -277,6 +277,7 @@ class ServoCore:
         self._run_task = self.task
         self.rec = {k: np.zeros((T, 6)) for k in ('theta', 'dtheta', 'tau')}
         self.rec['q'] = np.full((T, 6), np.nan)       # ground truth, as it arrives
+        self._rec_rows = tuple(self.rec[k] for k in ('theta', 'dtheta', 'tau', 'q'))
         self._have_q = np.zeros(T, dtype=bool)
         self._pending_load = {}
         self.start_stamp_ns = None
@@ -357,12 +358,12 @@ class ServoCore:
         task = self._run_task
         u = self.controller.update(task.theta_ref[i], task.dtheta_ref[i], theta, dtheta,
                                    task.u_ff[i], out=self._u)
-        rec = self.rec
-        rec['theta'][i] = theta
-        rec['dtheta'][i] = dtheta
-        rec['tau'][i] = u
+        rec_theta, rec_dtheta, rec_tau, rec_q = self._rec_rows
+        rec_theta[i] = theta
+        rec_dtheta[i] = dtheta
+        rec_tau[i] = u
         if q_load is not None:
-            rec['q'][i] = q_load
+            rec_q[i] = q_load
             self._have_q[i] = True
         self.i = i + 1
         # safety: load-side error (from the motor side), sustained saturation, position

@@ -115,6 +115,7 @@ class ServoLoop(Node):
         # topic -> publish(bytes), looked up per sample (a test or a tool may wrap it)
         self.raw_publish = {self.p_cmd.topic_name: raw_publisher(self.p_cmd)}
         self._v_torque = self.t_cmd.doubles_view('torque', 6)
+        self._stamp_cmd = self.t_cmd.stamp_packer()
         if subscribe_samples:
             self.create_subscription(JointState, '/flexbot/load/joint_states', self.on_load,
                                      STREAM_QOS, raw=True)
@@ -184,7 +185,7 @@ class ServoLoop(Node):
             u = self.core.update(theta, dtheta, q_load, self.last_stamp_ns)
             done = was_running and self.core.state == 'idle'
         t = self.t_cmd
-        t.pack_stamp('header.stamp', sec, nanosec)
+        self._stamp_cmd(sec, nanosec)
         np.copyto(self._v_torque, u)
         self.raw_publish['/flexbot/motor/command'](t.tobytes())
         self.samples += 1

@@ -129,6 +129,12 @@ class CdrTemplate:
     def pack_stamp(self, path, sec, nanosec):
         self._stamp.pack_into(self.buf, self.offsets[path + '.sec'], sec, nanosec)
 
+    def stamp_packer(self, path='header.stamp'):
+        """``pack(sec, nanosec)`` writing the stamp at path (offset resolved once: the
+        per-sample fast path of :meth:`pack_stamp`)."""
+        import functools
+        return functools.partial(self._stamp.pack_into, self.buf, self.offset(path + '.sec'))
+
     def pack_double(self, path, value):
         self._d.pack_into(self.buf, self.offsets[path], value)
 

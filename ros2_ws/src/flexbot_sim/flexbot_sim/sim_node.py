@@ -183,6 +183,10 @@ class SimNode(Node):
                        ti.doubles_view('linear_acceleration.x', 3))
         self._v_pose = (tp.doubles_view('pose.position.x', 3),
                         tp.doubles_view('pose.orientation.x', 4))
+        self._stamp_enc, self._stamp_load, self._stamp_imu, self._stamp_pose = (
+            t.stamp_packer() for t in (te, tl, ti, tp))
+        self._stamp_clock = self.t_clock.stamp_packer('clock')
+        self._stamp = (0, 0)              # stamp of the last published sample
         # topic -> publish(bytes) of the per-sample topics (looked up per sample: a test or a
         # tool may wrap them)
         self.raw_publish = {pub.topic_name: raw_publisher(pub) for pub in (
@@ -248,13 +252,13 @@ class SimNode(Node):
         Order: the encoders first (a servo's cue to answer, in lockstep), then the ground truth,
         the IMU and /clock, which the sim packs and sends while a separate servo process
         answers on the other core (the servo records the ground truth by its stamp)."""
-        sec, nsec = self.stamp_of(self.k)
+        self._stamp = sec, nsec = self.stamp_of(self.k)
         r = self.robot
         raw = self.raw_publish
         pos, vel = self.encoders.read(r.theta, self.dt)
         self._enc_pos, self._enc_vel = pos, vel
         t = self.t_enc
-        t.pack_stamp('header.stamp', sec, nsec)
+        self._stamp_enc(sec, nsec)
         v = self._v_enc
         np.copyto(v[0], pos)
         np.copyto(v[1], vel)
@@ -264,7 +268,7 @@ class SimNode(Node):
         self.awaiting = True
         if self.pub_truth:
             t = self.t_load
-            t.pack_stamp('header.stamp', sec, nsec)
+            self._stamp_load(sec, nsec)
             v = self._v_load
             np.copyto(v[0], r.q)
             np.copyto(v[1], r.dq)
@@ -274,19 +278,19 @@ class SimNode(Node):
             gyro, acc = self.imu.read(r.q, r.dq, r.ddq)
         if self.pub_imu:
             t = self.t_imu
-            t.pack_stamp('header.stamp', sec, nsec)
+            self._stamp_imu(sec, nsec)
             np.copyto(self._v_imu[0], gyro)
             np.copyto(self._v_imu[1], acc)
             raw['/flexbot/imu'](t.tobytes())
         if self.pub_truth:
             placement = self.imu.data.oMf[self.imu.fid]   # tool0 from the IMU's kinematics
             t = self.t_pose
-            t.pack_stamp('header.stamp', sec, nsec)
+            self._stamp_pose(sec, nsec)
             np.copyto(self._v_pose[0], placement.translation)
             np.copyto(self._v_pose[1], _quat_xyzw(placement.rotation))
             raw['/flexbot/load/tool_pose'](t.tobytes())
         if self.pub_clock:
-            self.t_clock.pack_stamp('clock', sec, nsec)
+            self._stamp_clock(sec, nsec)
             raw['/clock'](self.t_clock.tobytes())
 
     def advance(self):
@@ -324,7 +328,7 @@ class SimNode(Node):
     def _ask_controller(self):
         """The coupled controller's torque for the current sample into self.tau; False (and
         the brakes on) when it gives none or a non-finite one."""
-        sec, nsec = self.stamp_of(self.k)
+        sec, nsec = self._stamp                    # of the sample publish_sample just sent
         u = self._controller.answer(sec, nsec, self._enc_pos, self._enc_vel, self.robot.q)
         if u is None or not math.isfinite(np.add.reduce(u)):
             self._reject('the coupled controller gave no finite torque')
