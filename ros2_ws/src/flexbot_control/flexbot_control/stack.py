@@ -54,8 +54,31 @@ def build_stack(context=None, with_recorder=True, record=None, coupling='direct'
             overrides = [Parameter('autostart', value=bool(record))]
             if record:
                 overrides.append(Parameter('output', value=str(record)))
-            nodes.append(Recorder(context=context, parameter_overrides=overrides))
+            recorder = Recorder(context=context, parameter_overrides=overrides)
+            nodes.append(recorder)
+            if coupling == 'direct':
+                tap_per_sample_topics(recorder, (sim, loop))
     return nodes, supervisor
+
+
+def tap_per_sample_topics(recorder, nodes):
+    """Record the per-sample topics of `nodes` (their ``raw_publish``) through in-process
+    taps of `recorder` (Recorder.record_in_process): each message is published and written to
+    the file in the same call, with no subscription and executor callback per message. Only
+    with the direct coupling, where sim and servo share the recorder's process."""
+    for node in nodes:
+        pubs = {p.topic_name: p for p in node.publishers}
+        for topic, publish in list(node.raw_publish.items()):
+            tap = recorder.record_in_process(pubs[topic])
+            if tap is not None:
+                node.raw_publish[topic] = _tee(publish, tap)
+
+
+def _tee(publish, record):
+    def publish_and_record(data):
+        publish(data)
+        record(data)
+    return publish_and_record
 
 
 def main(args=None):

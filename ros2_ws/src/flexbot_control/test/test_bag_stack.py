@@ -48,7 +48,10 @@ def same_values(ros_msg, rb_msg):
             assert a == b, name
 
 
-def test_stack_iteration_recorded_completely(tmp_path, monkeypatch):
+@pytest.mark.parametrize('how', ['subscriptions', 'taps'])
+def test_stack_iteration_recorded_completely(tmp_path, monkeypatch, how):
+    """how: the recorder subscribes to every topic, or (as `stack` composes it with the
+    direct coupling) takes the per-sample topics through in-process taps."""
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     from flexbot_control.servo_node import spin_supervisor
     from flexbot_msgs.srv import RunIteration, SetTrajectory
@@ -75,6 +78,8 @@ def test_stack_iteration_recorded_completely(tmp_path, monkeypatch):
     rec = Recorder(context=ctx, parameter_overrides=[
         Parameter('output', value=str(out)), Parameter('discovery_period', value=0.05),
         Parameter('exclude', value=['^/rosout$', '^/parameter_events$'])])
+    if how == 'taps':
+        stack.tap_per_sample_topics(rec, nodes[:2])
     sup_exec, _ = spin_supervisor(sup, context=ctx)
     executor = EventsExecutor(context=ctx)
     for node in nodes + [rec]:
@@ -149,6 +154,14 @@ def test_stack_iteration_recorded_completely(tmp_path, monkeypatch):
         # wall time per turn, about 40 samples here)
         assert rec_bytes == pub[start:start + len(rec_bytes)], topic
         assert len(pub) - start - len(rec_bytes) <= 200, topic
+    # the channels carry what rosbag2 writes: the publishers' QoS and type hash
+    from mcap.reader import make_reader
+    with open(out, 'rb') as f:
+        channels = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
+    for topic in SAMPLE_TOPICS:
+        meta = channels[topic].metadata
+        assert meta['topic_type_hash'].startswith('RIHS01_'), (topic, meta)
+        assert 'reliability: reliable' in meta['offered_qos_profiles'], (topic, meta)
     results = recorded['/flexbot/servo/iteration']
     assert len(results) == len(published['/flexbot/servo/iteration']) == 1
     same_values(published['/flexbot/servo/iteration'][0], results[0][1])

@@ -37,6 +37,11 @@ On a Python executor a callback also takes whatever else is queued on its subscr
 (``drain``, up to 1000): one executor wake-up then records a batch (measured in-process,
 SingleThreadedExecutor: 6,000 msg/s one per wake-up, 35,000-56,000 msg/s with the drain).
 
+In-process taps (:meth:`Recorder.record_in_process`): a publisher of the recorder's own process
+(the composed stack's per-sample topics) can hand each serialised message to the file in the
+call that publishes it; discovery then leaves that topic alone. Measured in the stack (direct
+coupling, every topic recorded): 3.1-3.2x real time with taps, 1.8-2.7x with subscriptions.
+
 Services: ``recorder/start`` (flexbot_msgs/srv/StartRecording, ``path``) and ``recorder/stop``
 (flexbot_msgs/srv/StopRecording). The file is finished on stop, on node destruction, on context
 shutdown, on Ctrl-C (SIGINT) and on SIGTERM. Per-topic counts are logged on stop.
@@ -209,6 +214,8 @@ class Recorder(Node):
             raise ValueError(f'history_depth must be positive, got {self._history_depth}')
 
         self._lock = threading.Lock()
+        self._local = {}       # topic -> (type name, qos yaml, type hash) of in-process taps
+        self._local_cid = {}   # topic -> channel id in the current file
         self._writer = None
         self._generation = 0
         self._subs = {}        # topic -> Subscription
@@ -275,10 +282,44 @@ class Recorder(Node):
             self._writer = writer
             self._generation += 1
             self._skipped.clear()
+            self._local_cid = {t: writer.add_topic(t, *meta) for t, meta in self._local.items()}
         self.get_logger().info(f'recording to {path}')
         if self.executor is not None:
             self._discover()  # else the discovery timer subscribes once the node spins
         return path
+
+    def record_in_process(self, publisher):
+        """A tap for a publisher of this process (the composed stack's per-sample topics):
+        returns ``write(data: bytes)``, to be called with each serialised message the publisher
+        sends. The message goes straight into the open file (log time = publish time = the
+        call's wall time), without a subscription, a middleware delivery and an executor
+        callback per message; discovery leaves the topic to the tap. Call before the node
+        spins; the channel's QoS and type hash are the publisher's. None when the recorder's
+        include/exclude leave the topic out."""
+        topic = publisher.topic_name
+        if not self._wanted(topic):
+            return None
+        cls = publisher.msg_type
+        type_name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+        type_hash = ''
+        for info in self.get_publishers_info_by_topic(topic):
+            if str(info.topic_type_hash).startswith('RIHS01_'):
+                type_hash = str(info.topic_type_hash)
+                break
+        meta = (type_name, qos_profiles_yaml([publisher.qos_profile]), type_hash)
+        lock, now = self._lock, time.time_ns
+        with lock:
+            self._local[topic] = meta
+            if self._writer is not None:
+                self._local_cid[topic] = self._writer.add_topic(topic, *meta)
+
+        def write(data):
+            with lock:
+                writer = self._writer
+                if writer is not None:
+                    t = now()
+                    writer.write(self._local_cid[topic], data, t, t)
+        return write
 
     def stop_recording(self):
         """Finish the file; returns ``(path, {topic: count})`` or None if not recording."""
@@ -334,7 +375,7 @@ class Recorder(Node):
             return  # the callback style depends on the executor (see the module docstring)
         me = (self.get_name(), self.get_namespace())
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subs or not self._wanted(topic):
+            if topic in self._subs or topic in self._local or not self._wanted(topic):
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
