@@ -37,7 +37,7 @@ from flexbot_sim.description import build_model
 from flexbot_sim.params import load_robot_params
 from flexbot_sim.sim_node import STREAM_QOS
 from flexbot_sim.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
-                                  spin_until_shutdown)
+                                  quiet_at_shutdown, spin_until_shutdown)
 
 
 def _desc(text, **kw):
@@ -143,6 +143,7 @@ class ServoLoop(Node):
         vel[:] = np.asarray(msg.velocity)[order]
         return msg.header.stamp.sec, msg.header.stamp.nanosec
 
+    @quiet_at_shutdown
     def on_load(self, data):
         """Ground truth of a sample: published after its encoders (the servo answers first),
         recorded by its stamp."""
@@ -161,6 +162,7 @@ class ServoLoop(Node):
         """True if a load joint-state sample arrived in the last `within` seconds."""
         return time.monotonic() - self.last_load_wall < within
 
+    @quiet_at_shutdown
     def on_encoders(self, data):
         stamp = self._decode_joint_state(data, self._theta, self._dtheta)
         if stamp is not None:

@@ -42,7 +42,7 @@ from flexbot_sim.dynamics import FlexibleJointRobot
 from flexbot_sim.params import JOINT_NAMES, load_robot_params
 from flexbot_sim.sensors import MotorEncoders, ToolImu
 from flexbot_sim.spinning import (apply_cpu_affinity_parameter, make_loop_executor,
-                                  spin_until_shutdown)
+                                  quiet_at_shutdown, spin_until_shutdown)
 
 # Sample-stream QoS: reliable with a deep history, so that a recorder or a servo that falls
 # behind for a moment loses nothing (the lockstep loop never has more than one sample in flight).
@@ -388,6 +388,7 @@ class SimNode(Node):
             raise ValueError('command has non-finite torques')
         return sec, nsec, self._cmd_buf
 
+    @quiet_at_shutdown
     def on_command(self, data):
         try:
             sec, nsec, torque = self.decode_command(data)
@@ -439,6 +440,7 @@ class SimNode(Node):
         if self.rejected + self.late < 20 or (self.rejected + self.late) % 1000 == 0:
             self.get_logger().warn(f'command rejected: {reason}')
 
+    @quiet_at_shutdown
     def on_wall_tick(self):
         if self._controller is not None and self.mode == 'lockstep':
             self._run_coupled_slice()
@@ -543,6 +545,7 @@ class SimNode(Node):
         return response
 
     # ------------------------------------------------------------------ status
+    @quiet_at_shutdown
     def publish_status(self):
         now = time.monotonic()
         if now > self._status_wall:

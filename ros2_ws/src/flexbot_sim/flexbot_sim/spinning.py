@@ -72,3 +72,22 @@ def apply_cpu_affinity_parameter(node):
     now = set_cpu_affinity(cpus)
     node.get_logger().info(f'pinned to CPUs {sorted(now)} (cpu_affinity)')
     return now
+
+
+def quiet_at_shutdown(callback):
+    """Decorate a node's per-sample callback: an exception raised because the context shut
+    down under it (Ctrl-C or SIGTERM while a sample is being published: "publisher's context is
+    invalid") ends the callback quietly instead of reaching the executor, which would log it as
+    FATAL; any other exception, or one while the context is still up, propagates. Costs nothing
+    per call (a try block)."""
+    import functools
+
+    @functools.wraps(callback)
+    def wrapper(self, *args):
+        try:
+            return callback(self, *args)
+        except Exception:
+            if self.context.ok():
+                raise
+            return None
+    return wrapper
