@@ -172,3 +172,27 @@ def test_a_bad_start_parameter_exits_2_saying_which(processes, argv, says):
     assert proc.returncode == 2, out
     assert 'cannot start' in out and says in out, out
     assert 'Traceback' not in out, out
+
+
+def test_ctrl_c_on_the_recording_stack_finishes_the_file_quietly(processes, graph, tmp_path):
+    """`stack --record` stopped by SIGINT mid-stream: exit 0, no FATAL or traceback, and a
+    finished file that rosbags reads with every per-sample topic to the last sample or two."""
+    from rosbags.highlevel import AnyReader
+    out = tmp_path / 'ctrl_c.mcap'
+    proc = processes.start(['ros2', 'run', 'flexbot_control', 'stack', '--record', str(out)])
+    status = []
+    graph.create_node('ctrl_c_probe').create_subscription(
+        SimStatus, '/flexbot/sim/status', status.append, 10)
+    wait_for(lambda: any(s.step > 4000 for s in status), 60.0, what='the stack streaming')
+    rc = processes.stop(proc)                     # SIGINT first
+    with open(proc.log_file.name, errors='replace') as f:
+        text = f.read()
+    assert rc == 0, text[-2000:]
+    assert 'FATAL' not in text and 'Traceback' not in text, text[-2000:]
+    with AnyReader([out]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    n = counts['/flexbot/motor/encoders']
+    assert n > 4000, counts
+    for topic in ('/flexbot/imu', '/flexbot/load/joint_states', '/flexbot/load/tool_pose',
+                  '/clock', '/flexbot/motor/command'):
+        assert abs(counts[topic] - n) <= 2, counts

@@ -75,17 +75,21 @@ def apply_cpu_affinity_parameter(node):
 
 
 def quiet_at_shutdown(callback):
-    """Decorate a node's per-sample callback: an exception raised because the context shut
-    down under it (Ctrl-C or SIGTERM while a sample is being published: "publisher's context is
-    invalid") ends the callback quietly instead of reaching the executor, which would log it as
-    FATAL; any other exception, or one while the context is still up, propagates. Costs nothing
-    per call (a try block)."""
+    """Decorate a node's per-sample callback so that Ctrl-C or SIGTERM under a running sample
+    ends it quietly instead of reaching the executor, which would log it as FATAL: a
+    KeyboardInterrupt raised inside it shuts the context down (as rclpy's own signal handler
+    does) and returns; an exception raised because the context shut down under it ("publisher's
+    context is invalid") returns; any other exception, or one while the context is still up,
+    propagates. Costs nothing per call (a try block)."""
     import functools
 
     @functools.wraps(callback)
     def wrapper(self, *args):
         try:
             return callback(self, *args)
+        except KeyboardInterrupt:
+            self.context.try_shutdown()
+            return None
         except Exception:
             if self.context.ok():
                 raise
