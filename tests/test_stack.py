@@ -6,6 +6,7 @@ are lockstep, so they must run the same iteration to the same numbers, and both 
 the same topics for observers.
 """
 import math
+import time
 
 import numpy as np
 import pytest
@@ -184,10 +185,13 @@ def test_ctrl_c_on_the_recording_stack_finishes_the_file_quietly(processes, grap
     graph.create_node('ctrl_c_probe').create_subscription(
         SimStatus, '/flexbot/sim/status', status.append, 10)
     wait_for(lambda: any(s.step > 4000 for s in status), 60.0, what='the stack streaming')
+    t0 = time.monotonic()
     rc = processes.stop(proc)                     # SIGINT first
+    stop_s = time.monotonic() - t0
     with open(proc.log_file.name, errors='replace') as f:
         text = f.read()
     assert rc == 0, text[-2000:]
+    assert stop_s < 4.0, f'SIGINT took {stop_s:.1f} s: ' + text[-2000:]
     assert 'FATAL' not in text and 'Traceback' not in text, text[-2000:]
     with AnyReader([out]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}

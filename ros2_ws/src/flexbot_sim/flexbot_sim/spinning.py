@@ -88,7 +88,10 @@ def quiet_at_shutdown(callback):
         try:
             return callback(self, *args)
         except KeyboardInterrupt:
-            self.context.try_shutdown()
+            try:
+                self.context.try_shutdown()
+            except Exception:  # noqa: BLE001 - rclpy's signal handler shut it down meanwhile
+                pass
             return None
         except Exception:
             if self.context.ok():
