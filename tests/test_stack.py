@@ -80,6 +80,18 @@ def run_arc(coupling):
         stack.close()
 
 
+def test_a_start_planned_in_the_past_is_refused_so_the_supervisor_resets_again(ros_env):
+    stack = Stack('direct')
+    try:
+        wait_for(lambda: stack.loop.samples > 50, 20.0, what='the loop running')
+        assert stack.loop.start_at(0) is False              # sample 0 is long past
+        assert getattr(stack.loop.core, '_start_stamp', None) is None
+        assert stack.loop.start_at(stack.loop.last_stamp_ns + 10**9) is True
+        assert stack.loop.start_at(0, late_ok=True) is True  # the last attempt starts anyway
+    finally:
+        stack.close()
+
+
 def test_direct_and_topic_coupling_run_the_same_iteration(ros_env):
     direct = run_arc('direct')
     topics = run_arc('topics')

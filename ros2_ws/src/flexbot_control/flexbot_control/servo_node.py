@@ -197,15 +197,19 @@ class ServoLoop(Node):
             self.finished.set()
         return u
 
-    def start_at(self, stamp_ns):
-        """Start the armed iteration at the first sample stamped >= stamp_ns."""
+    def start_at(self, stamp_ns, late_ok=False):
+        """Start the armed iteration at the first sample stamped >= stamp_ns. False (and
+        nothing set) when that sample has passed already, unless late_ok."""
         with self.lock:
-            self.core.start_at(stamp_ns)
             late = self.last_stamp_ns >= stamp_ns
+            if late and not late_ok:
+                return False
+            self.core.start_at(stamp_ns)
         if late:
             self.get_logger().warn('the reset reply came after the planned start sample: this '
                                    'iteration starts late and may not repeat exactly '
                                    '(raise servo_supervisor settle_samples)')
+        return True
 
 
 class ServoSupervisor(Node):
@@ -418,14 +422,21 @@ class ServoSupervisor(Node):
             loop.finished.clear()
             core.start_stamp_ns = None
             core.arm(wait_for_stamp=True)
-        reply = self._call(self.c_reset, reset, 2.0)
-        if reply is not None and reply.success:
+        settle = int(self.get_parameter('settle_samples').value) * loop.dt_ns
+        for attempt in range(1, 4):
+            reply = self._call(self.c_reset, reset, 2.0)
+            if reply is None or not reply.success:
+                break
             # start a fixed number of samples after the reset (the robot rests under the
             # start's feedforward meanwhile): the same count every time, so the iteration is
-            # repeatable whatever the reply's latency
+            # repeatable whatever the reply's latency; a reply slower than the settle time
+            # (a busy machine) resets again rather than start late
             first = reply.stamp.sec * 1_000_000_000 + reply.stamp.nanosec
-            loop.start_at(first + int(self.get_parameter('settle_samples').value) * loop.dt_ns)
-        else:
+            if loop.start_at(first + settle, late_ok=attempt == 3):
+                break
+            self.get_logger().warn(f'sim/reset replied after the planned start (attempt '
+                                   f'{attempt}): resetting again')
+        if reply is None or not reply.success:
             if reply is not None:
                 with loop.lock:
                     core.abort('aborted', f'sim/reset refused: {reply.message}')
