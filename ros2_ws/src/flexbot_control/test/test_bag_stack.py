@@ -118,8 +118,19 @@ def test_stack_iteration_recorded_completely(tmp_path, monkeypatch, how):
         while rec.topic_counts().get('/flexbot/servo/iteration', 0) < 1:
             executor.spin_once(timeout_sec=0.01)
             assert time.monotonic() < end, f'result not recorded: {rec.topic_counts()}'
-        for _ in range(30):
-            executor.spin_once(timeout_sec=0.01)
+        # stop the sim stepping (its wall-clock timer runs the samples), then let the recorder
+        # take everything still queued: nothing published may be missing from the file
+        for timer in list(nodes[0].timers):
+            timer.cancel()
+        last = None
+        while True:
+            for _ in range(200):
+                executor.spin_once(timeout_sec=0.001)
+            counts = {t: n for t, n in rec.topic_counts().items() if t in SAMPLE_TOPICS}
+            if counts == last:
+                break
+            last = counts
+            assert time.monotonic() < end + 20, f'the recorder does not settle: {counts}'
         rec.stop_recording()
     finally:
         cexec.shutdown()
@@ -148,12 +159,10 @@ def test_stack_iteration_recorded_completely(tmp_path, monkeypatch, how):
         rec_bytes = [r for r, _ in recorded[topic]]
         assert len(rec_bytes) > 1000, topic
         start = pub.index(rec_bytes[0])
-        # a contiguous run of what was published, nothing skipped; the stack streams on while
-        # the recorder stops, so only messages sent during the stop may follow the last one:
-        # at most the samples of the last executor turn (the sim steps coupled_slice = 4 ms of
-        # wall time per turn, about 40 samples here)
+        # a contiguous run of what was published from the recorder's first message to the
+        # last one published: nothing skipped, nothing missing at the end
         assert rec_bytes == pub[start:start + len(rec_bytes)], topic
-        assert len(pub) - start - len(rec_bytes) <= 200, topic
+        assert len(pub) - start == len(rec_bytes), topic
     # the channels carry what rosbag2 writes: the publishers' QoS and type hash
     from mcap.reader import make_reader
     with open(out, 'rb') as f:
