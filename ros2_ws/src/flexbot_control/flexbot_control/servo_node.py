@@ -24,6 +24,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
@@ -38,6 +39,11 @@ from flexbot_sim.params import load_robot_params
 from flexbot_sim.sim_node import STREAM_QOS
 from flexbot_sim.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
                                   quiet_at_shutdown, spin_until_shutdown)
+
+
+ENCODER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 
 
 def _desc(text, **kw):
@@ -120,8 +126,13 @@ class ServoLoop(Node):
         if subscribe_samples:
             self.create_subscription(JointState, '/flexbot/load/joint_states', self.on_load,
                                      STREAM_QOS, raw=True)
+            # depth 1: the loop answers the newest sample. In lockstep only one is ever in
+            # flight; while the sim streams on the wall clock (its servo was away) a loop that
+            # fell behind, e.g. while the supervisor computed a new trajectory's feedforward,
+            # skips the stale backlog instead of answering it sample by sample, too late for
+            # the sim's lockstep timeout after the next reset
             self.create_subscription(JointState, '/flexbot/motor/encoders', self.on_encoders,
-                                     STREAM_QOS, raw=True)
+                                     ENCODER_QOS, raw=True)
         self.get_logger().info(f'servo loop ready at {self.rate:g} Hz, gains {preset}, samples '
                                + ('from /flexbot/motor/encoders' if subscribe_samples else
                                   'handed over in process'))
