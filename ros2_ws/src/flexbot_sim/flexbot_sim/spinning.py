@@ -21,10 +21,14 @@ def spin_until_shutdown(executor, context=None, slice_sec=0.5):
     Half-second slices of spin_until_future_complete on a future that never completes
     dispatch events without returning to Python between them (83k vs 53k in-process round
     trips/s for spin_once slices) and still notice the shutdown within a slice."""
+    from rclpy.executors import ExternalShutdownException
     context = context or rclpy.get_default_context()
     never = Future()
-    while context.ok():
-        executor.spin_until_future_complete(never, timeout_sec=slice_sec)
+    try:
+        while context.ok():
+            executor.spin_until_future_complete(never, timeout_sec=slice_sec)
+    except ExternalShutdownException:
+        pass                                   # the shutdown this waits for
 
 
 def make_loop_executor(context=None):
