@@ -28,8 +28,11 @@ class Driver:
         self.status = []
         self.torque = [0.0] * 6
         self.answer = False
-        self.node.create_subscription(JointState, '/flexbot/motor/encoders', self.on_enc, qos)
-        self.node.create_subscription(Imu, '/flexbot/imu', lambda m: self.imu.append(m), qos)
+        # deep reader queues: on a busy machine this Python driver may fall a second behind
+        # the 2 kHz stream, and a shallow KEEP_LAST queue would drop samples on its side
+        deep = QoSProfile(depth=4000, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(JointState, '/flexbot/motor/encoders', self.on_enc, deep)
+        self.node.create_subscription(Imu, '/flexbot/imu', lambda m: self.imu.append(m), deep)
         self.node.create_subscription(SimStatus, '/flexbot/sim/status',
                                       lambda m: self.status.append(m), 10)
 
