@@ -77,13 +77,28 @@ class InProcessGraph:
         self.executor.add_node(node)
         return node
 
-    def call(self, client, request, timeout=10.0):
-        """Call a service from the test thread while the executor thread spins."""
+    def call(self, client, request, timeout=10.0, retry_every=None):
+        """Call a service from the test thread while the executor thread spins.
+
+        retry_every (idempotent requests only): send the request again when no answer came in
+        that many seconds. Around discovery a request can go unanswered for good: one sent
+        before the client knows a restarted server goes to the dead one, and a server that has
+        not yet matched the client's response reader drops its answer ("client will not
+        receive response")."""
         if not client.wait_for_service(timeout_sec=timeout):
             raise TimeoutError(f'service {client.srv_name} not available within {timeout:g} s')
-        future = client.call_async(request)
-        wait_for(future.done, timeout, what=f'response of {client.srv_name}')
-        return future.result()
+        end = time.monotonic() + timeout
+        while True:
+            future = client.call_async(request)
+            wait = end - time.monotonic() if retry_every is None else min(
+                retry_every, end - time.monotonic())
+            try:
+                wait_for(future.done, max(wait, 0.0), what=f'response of {client.srv_name}')
+                return future.result()
+            except TimeoutError:
+                client.remove_pending_request(future)
+                if retry_every is None or time.monotonic() >= end:
+                    raise
 
     def close(self):
         self._stop.set()

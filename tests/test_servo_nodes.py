@@ -167,7 +167,8 @@ def test_sim_and_servo_survive_each_other_restarting(processes, graph):
     st = node.create_client(SetTrajectory, '/flexbot/servo/set_trajectory')
     run = node.create_client(RunIteration, '/flexbot/servo/run_iteration')
     assert st.wait_for_service(timeout_sec=60.0), processes.output(servo)
-    assert graph.call(st, SetTrajectory.Request(task='step:joint_1')).success
+    assert graph.call(st, SetTrajectory.Request(task='step:joint_1'), timeout=60,
+                      retry_every=2.0).success
     cost = graph.call(run, RunIteration.Request(), timeout=120).result.cost
     # the simulator dies and comes back: the servo keeps serving and runs the task again
     processes.stop(sim)
@@ -184,15 +185,7 @@ def test_sim_and_servo_survive_each_other_restarting(processes, graph):
     # the same client lives on: a request sent before it has discovered the new server goes to
     # the dead one (its participant is not timed out yet) and is lost, so it asks again until
     # answered (here within about 2 s of the new server's start)
-    def answered():
-        fut = st.call_async(SetTrajectory.Request(task='step:joint_1'))
-        try:
-            wait_for(fut.done, 2.0, what='an answer of the restarted servo')
-        except TimeoutError:
-            st.remove_pending_request(fut)
-            return None
-        return fut.result()
-    r = wait_for(answered, 60, what='the restarted servo', period=0.0)
+    r = graph.call(st, SetTrajectory.Request(task='step:joint_1'), timeout=60, retry_every=2.0)
     assert r.success, r.message
     r = graph.call(run, RunIteration.Request(), timeout=120)
     assert r.success, r.message

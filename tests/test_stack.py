@@ -232,6 +232,8 @@ def test_cpu_affinity_parameter_pins_or_refuses(ros_env):
       'gains_preset:=table_9_9'], "gains_preset 'table_9_9' unknown"),
     (['ros2', 'run', 'flexbot_control', 'stack', '--no-recorder', '--ros-args', '-p',
       'sim:mode:=fast'], "mode must be 'lockstep' or 'realtime'"),
+    (['ros2', 'run', 'flexbot_control', 'stack', '--no-recorder', '--ros-args', '-p',
+      'sim:coupled_slice:=0.0'], 'coupled_slice must be in (0, 1]'),
 ])
 def test_a_bad_start_parameter_exits_2_saying_which(processes, argv, says):
     proc = processes.start(argv)

@@ -605,9 +605,36 @@ def _spin_quietly(executor):
         pass
 
 
+def spin_loop_process(loop_nodes, supervisor, ready_message=None):
+    """The body of the servo and stack processes: the supervisor on its own executor thread,
+    `loop_nodes` on one EventsExecutor in this thread until the context shuts down (Ctrl-C,
+    SIGTERM), then everything torn down. Returns the exit code 0."""
+    sup_exec = None
+    try:
+        sup_exec, _ = spin_supervisor(supervisor)
+        executor = make_loop_executor()
+        for n in loop_nodes:
+            executor.add_node(n)
+        if ready_message:
+            loop_nodes[0].get_logger().info(ready_message)
+        spin_until_shutdown(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if sup_exec is not None:
+            sup_exec.shutdown(timeout_sec=1.0)
+        for n in [supervisor] + list(reversed(loop_nodes)):
+            try:
+                n.destroy_node()
+            except Exception:  # noqa: BLE001 - shutting down
+                pass
+        rclpy.try_shutdown()
+    return 0
+
+
 def main(args=None):
     rclpy.init(args=args)
-    loop = supervisor = sup_exec = None
+    loop = None
     try:
         loop = ServoLoop()
         supervisor = ServoSupervisor(loop)
@@ -617,21 +644,7 @@ def main(args=None):
             loop.destroy_node()
         rclpy.try_shutdown()
         return 2
-    try:
-        sup_exec, _ = spin_supervisor(supervisor)
-        executor = make_loop_executor()
-        executor.add_node(loop)
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if sup_exec is not None:
-            sup_exec.shutdown(timeout_sec=1.0)
-        for n in (supervisor, loop):
-            if n is not None:
-                n.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_loop_process([loop], supervisor)
 
 
 if __name__ == '__main__':

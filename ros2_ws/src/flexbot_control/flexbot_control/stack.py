@@ -15,12 +15,9 @@ the same as with the separate processes; parameters go to the node they belong t
 import sys
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 
-from flexbot_control.servo_node import (ServoLoop, ServoSupervisor, spin_supervisor,
-                                        spin_until_shutdown)
+from flexbot_control.servo_node import ServoLoop, ServoSupervisor, spin_loop_process
 from flexbot_sim.sim_node import SimNode
-from flexbot_sim.spinning import make_loop_executor
 
 
 COUPLINGS = ('direct', 'topics')
@@ -102,34 +99,17 @@ def main(args=None):
     except ImportError:  # pragma: no cover
         pass
     rclpy.init(args=args)
-    nodes, supervisor, sup_exec = [], None, None
     try:
-        try:
-            nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,
-                                            record=opts.record, coupling=opts.coupling)
-        except ValueError as exc:               # a bad parameter: say which, exit 2
-            rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
-            return 2
-        sup_exec, _ = spin_supervisor(supervisor)
-        executor = make_loop_executor()
-        for n in nodes:
-            executor.add_node(n)
-        nodes[0].get_logger().info('stack ready: ' + ', '.join(n.get_name() for n in nodes)
-                                   + f' on one EventsExecutor ({opts.coupling} coupling); '
-                                   'servo_supervisor on its own')
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if sup_exec is not None:
-            sup_exec.shutdown(timeout_sec=1.0)
-        for n in reversed(nodes + ([supervisor] if supervisor else [])):
-            try:
-                n.destroy_node()
-            except Exception:  # noqa: BLE001 - shutting down
-                pass
+        nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,
+                                        record=opts.record, coupling=opts.coupling)
+    except ValueError as exc:                   # a bad parameter: say which, exit 2
+        rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
         rclpy.try_shutdown()
-    return 0
+        return 2
+    return spin_loop_process(
+        nodes, supervisor,
+        'stack ready: ' + ', '.join(n.get_name() for n in nodes)
+        + f' on one EventsExecutor ({opts.coupling} coupling); servo_supervisor on its own')
 
 
 if __name__ == '__main__':

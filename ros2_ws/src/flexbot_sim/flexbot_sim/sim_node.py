@@ -95,7 +95,8 @@ class SimNode(Node):
                                        'flexbot_sim.spinning.set_cpu_affinity)', read_only=True))
         dp('coupled_slice', 0.004, _desc('in-process coupling (the composed stack), lockstep: '
                                          'wall seconds of samples stepped per executor turn '
-                                         'before services, timers and observers run'))
+                                         'before services, timers and observers run '
+                                         '(0 < value <= 1)', read_only=True))
 
         gp = self.get_parameter
         self.cpus = apply_cpu_affinity_parameter(self)
@@ -314,11 +315,14 @@ class SimNode(Node):
         if not callable(getattr(controller, 'answer', None)):
             raise TypeError('the controller needs an answer(sec, nanosec, position, velocity, '
                             'load_position) method')
+        slice_s = float(self.get_parameter('coupled_slice').value)
+        if not 0.0 < slice_s <= 1.0:                      # NaN fails too
+            raise ValueError(f'parameter coupled_slice must be in (0, 1] s, not {slice_s}')
         if self.s_cmd is not None:
             self.destroy_subscription(self.s_cmd)
             self.s_cmd = None
         self._controller = controller
-        self.coupled_slice = float(self.get_parameter('coupled_slice').value)
+        self.coupled_slice = slice_s
         if self.mode == 'lockstep':
             self.free_running = False
             self.awaiting = True

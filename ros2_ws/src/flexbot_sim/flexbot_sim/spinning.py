@@ -84,7 +84,7 @@ def quiet_at_shutdown(callback):
     KeyboardInterrupt raised inside it shuts the context down (as rclpy's own signal handler
     does) and returns; an exception raised because the context shut down under it ("publisher's
     context is invalid") returns; any other exception, or one while the context is still up,
-    propagates. Costs nothing per call (a try block)."""
+    propagates. Costs one Python call per callback (the try block itself is free)."""
     import functools
 
     @functools.wraps(callback)
