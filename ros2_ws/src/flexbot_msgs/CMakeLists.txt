@@ -7,6 +7,7 @@ find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(trajectory_msgs REQUIRED)
+find_package(action_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/JointGains.msg"
@@ -25,7 +26,10 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/SetPayload.srv"
   "srv/StartRecording.srv"
   "srv/StopRecording.srv"
-  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs trajectory_msgs
+  "action/Identify.action"
+  "action/Tune.action"
+  "action/Shape.action"
+  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs trajectory_msgs action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

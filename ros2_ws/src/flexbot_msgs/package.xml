@@ -5,7 +5,7 @@
   <version>0.1.0</version>
   <description>Messages and services of FlexBot: motor commands, P-PI gains (eq. 2.12), task
     iteration results (cost of eq. 3.27), identification excitation, simulator, servo and
-    recorder services.</description>
+    recorder services, and the actions of the tuning, identification and shaping nodes.</description>
   <maintainer email="flexbot@example.com">FlexBot developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -16,6 +16,7 @@
   <depend>std_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>trajectory_msgs</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 
