@@ -23,7 +23,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
-from flexbot_sim.sim_node import STREAM_QOS
+from flexbot_runtime.qos import STREAM_QOS
 
 # Measured with the rclpy 7.1.6 wheels here: EventsExecutor.spin() (no timeout) waits on its
 # event queue's condition variable until steady_clock::time_point::max(); the wait returns at
@@ -65,7 +65,7 @@ def main():
     args = ap.parse_args()
     rclpy.init()
     if args.cpu_affinity:
-        from flexbot_sim.spinning import set_cpu_affinity
+        from flexbot_runtime.spinning import set_cpu_affinity
         set_cpu_affinity(args.cpu_affinity)
     node = rclpy.create_node('bench_echo')
     pub = node.create_publisher(JointState, '/bench/pong', STREAM_QOS)

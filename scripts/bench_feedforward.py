@@ -28,8 +28,8 @@ from flexbot_control.trajectory import from_points  # noqa: E402
 
 def robot():
     try:
-        from flexbot_sim.description import build_model
-        from flexbot_sim.params import load_robot_params
+        from flexbot_description.model import build_model
+        from flexbot_description.params import load_robot_params
         p = load_robot_params()
         return (build_model(p), p.gear_ratio, p.motor_inertia, p.motor_damping,
                 'flexbot_sim M-16iB/20 model')

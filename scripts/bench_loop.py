@@ -64,8 +64,8 @@ from flexbot_control.servo_node import spin_supervisor  # noqa: E402
 from flexbot_control.stack import build_stack  # noqa: E402
 from flexbot_msgs.msg import SimStatus  # noqa: E402
 from flexbot_msgs.srv import RunIteration, SetTrajectory  # noqa: E402
-from flexbot_sim.sim_node import STREAM_QOS  # noqa: E402
-from flexbot_sim.spinning import set_cpu_affinity  # noqa: E402
+from flexbot_runtime.qos import STREAM_QOS  # noqa: E402
+from flexbot_runtime.spinning import set_cpu_affinity  # noqa: E402
 from harness import InProcessGraph, ProcessGroup, wait_for  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -736,8 +736,8 @@ def run_pyspy(domain, mode, pyspy, log_dir, us_per_sample, seconds=5, rate=100):
 def run_feedforward(samples=4000, repeat=15):
     from flexbot_control.feedforward import rne_feedforward
     from flexbot_control.trajectory import from_points
-    from flexbot_sim.description import build_model
-    from flexbot_sim.params import load_robot_params
+    from flexbot_description.model import build_model
+    from flexbot_description.params import load_robot_params
     log(f'\n[5] RNE feedforward of a {samples}-sample six-joint trajectory '
         '(flexbot_sim M-16iB/20 model)')
     p = load_robot_params()

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402,F401 - used by the timed statements
 
 from flexbot_sim.dynamics import FlexibleJointRobot  # noqa: E402
-from flexbot_sim.params import load_robot_params  # noqa: E402
+from flexbot_sim.truth import load_truth_params as load_robot_params  # noqa: E402
 from flexbot_sim.sensors import SensorSuite  # noqa: E402
 
 DT = 5e-4

@@ -24,9 +24,9 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from flexbot_sim import linearize as lin  # noqa: E402
+from flexbot_description import linearize as lin  # noqa: E402
 from flexbot_sim.dynamics import FlexibleJointRobot, measure_joint_frf  # noqa: E402
-from flexbot_sim.params import load_robot_params  # noqa: E402
+from flexbot_sim.truth import load_truth_params as load_robot_params  # noqa: E402
 
 
 def table(params, posture='identification') -> str:

@@ -144,7 +144,7 @@ def test_lockstep_torque_brakes_and_reset(sim_process, graph):
 
 def _ratio(d):
     # gear ratio of joint_1 from the parameter file
-    from flexbot_sim.params import load_robot_params
+    from flexbot_description.params import load_robot_params
     return float(load_robot_params().gear_ratio[0])
 
 

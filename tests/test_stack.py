@@ -111,7 +111,7 @@ def test_realtime_mode_with_the_direct_coupling_runs_the_lockstep_iteration(ros_
     import rclpy
     from flexbot_control.servo_node import spin_supervisor
     from flexbot_control.stack import build_stack
-    from flexbot_sim.spinning import make_loop_executor, spin_until_shutdown
+    from flexbot_runtime.spinning import make_loop_executor, spin_until_shutdown
     lockstep = run_arc('direct')
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=allocate_domain_id(),

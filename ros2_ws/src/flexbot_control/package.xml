@@ -19,7 +19,10 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>flexbot_msgs</exec_depend>
-  <exec_depend>flexbot_sim</exec_depend>
+  <exec_depend>flexbot_description</exec_depend>
+  <exec_depend>flexbot_runtime</exec_depend>
+  <!-- flexbot_sim is NOT a dependency: the stack loads it by name (flexbot_runtime.components)
+       when installed; the servo runs without it -->
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -29,6 +32,7 @@
   <!-- pip: control, mcap, mcap-ros2-support (requirements/python.txt) -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>flexbot_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

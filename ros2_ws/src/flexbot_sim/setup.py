@@ -12,8 +12,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        # node components by name (flexbot_runtime.components): how the stack loads SimNode
+        ('share/ament_index/resource_index/flexbot_components',
+         ['resource/components/' + package_name]),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
-        ('share/' + package_name + '/urdf', glob('urdf/*.urdf')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

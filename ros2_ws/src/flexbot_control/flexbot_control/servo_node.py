@@ -24,7 +24,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
@@ -33,17 +33,12 @@ from flexbot_control.cascade import validate_gains
 from flexbot_control.servo_core import GAIN_PRESETS, JOINT_NAMES, ServoCore
 from flexbot_control.tasks import make_task
 from flexbot_control.trajectory import from_dense, from_joint_trajectory_msg
-from flexbot_sim.cdr import CdrTemplate, raw_publisher
-from flexbot_sim.description import build_model
-from flexbot_sim.params import load_robot_params
-from flexbot_sim.sim_node import STREAM_QOS
-from flexbot_sim.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
+from flexbot_description.model import build_model
+from flexbot_description.params import load_robot_params
+from flexbot_runtime.cdr import CdrTemplate, raw_publisher
+from flexbot_runtime.qos import ENCODER_QOS, STREAM_QOS
+from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
                                   quiet_at_shutdown, spin_until_shutdown)
-
-
-ENCODER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
 
 
 def _desc(text, **kw):
@@ -61,8 +56,10 @@ class ServoLoop(Node):
         super().__init__('servo', **kwargs)
         dp = self.declare_parameter
         dp('rate', 2000.0, _desc('servo sample rate [Hz] (the simulator\'s rate)', read_only=True))
-        dp('params_file', '', _desc('nominal robot model (gear ratios, motor inertia, limits); '
-                                    'empty = flexbot_sim config/m16ib20.yaml', read_only=True))
+        dp('params_file', '', _desc('the robot model the servo knows (gear ratios, inertias, '
+                                    'stiffness, limits); empty = the nominal model, '
+                                    'flexbot_description config/m16ib20_nominal.yaml',
+                                    read_only=True))
         dp('gains_preset', 'table_3_1_initial', _desc(
             'initial gains: table_3_1_initial or table_3_1_final (Table 3.1)', read_only=True))
         dp('kp', [0.0], _desc('initial Kp [1/s] per joint (6 values override the preset)',
@@ -79,7 +76,7 @@ class ServoLoop(Node):
                                                 'this long [s]', read_only=True))
         dp('cpu_affinity', [-1], _desc('CPUs to pin this process to (all its threads), e.g. '
                                        '[1]; [-1] or [] = no pinning (see '
-                                       'flexbot_sim.spinning.set_cpu_affinity)', read_only=True))
+                                       'flexbot_runtime.spinning.set_cpu_affinity)', read_only=True))
         gp = self.get_parameter
         self.cpus = apply_cpu_affinity_parameter(self)
         self.rate = float(gp('rate').value)

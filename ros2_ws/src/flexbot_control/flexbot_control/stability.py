@@ -5,12 +5,13 @@ ESC barrier functions of sec 3.4 use (eq 3.10: Re{c_jn} < 0 for every closed-loo
 joint j).
 
 The two-mass model and its closed loop under eq 2.12 have ONE implementation, in
-:mod:`flexbot_sim.linearize` (model side: :class:`~flexbot_sim.linearize.TwoMass`, the transfer
-functions of eqs 2.3-2.8; loop side: :func:`~flexbot_sim.linearize.closed_loop_poles`, continuous
-or sampled the way :class:`~flexbot_control.cascade.PPICascade` runs: ZOH plant, trapezoidal
-integrator, backward-difference or measured motor velocity, optional torque delay).  It lives
-there because flexbot_control depends on flexbot_sim and the simulator's parameter tests check
-Tables 2.1 and 3.1 with it.  This module adds the controller-facing pieces: :func:`is_stable`
+:mod:`flexbot_description.linearize` (model side: :class:`~flexbot_description.linearize.TwoMass`,
+the transfer functions of eqs 2.3-2.8; loop side:
+:func:`~flexbot_description.linearize.closed_loop_poles`, continuous or sampled the way
+:class:`~flexbot_control.cascade.PPICascade` runs: ZOH plant, trapezoidal integrator,
+backward-difference or measured motor velocity, optional torque delay).  It lives in the
+description package because the servo, the tuners and the simulator's parameter tests all use
+it, each with the parameters it may know: the servo the NOMINAL model (DESIGN.md section 7).  This module adds the controller-facing pieces: :func:`is_stable`
 (a verdict and a sentence for a service reply) and :func:`check_gains_stable` (all joints, all
 postures of a task, the loop model of the lockstep simulation).
 """
@@ -18,7 +19,7 @@ postures of a task, the loop model of the lockstep simulation).
 from __future__ import annotations
 
 import numpy as np
-from flexbot_sim.linearize import (VELOCITY_MODELS, TwoMass, closed_loop_poles,
+from flexbot_description.linearize import (VELOCITY_MODELS, TwoMass, closed_loop_poles,
                                    motor_state_space, pid_tf, stability_report,
                                    two_mass_parameters, two_mass_tf)
 
@@ -35,14 +36,14 @@ def is_stable(kp, kv, ki, joint: TwoMass, dt=None, delay_samples: int = 0,
               velocity: str = 'difference', margin: float = 1e-9):
     """Is the joint's closed loop (eqs 2.3 + 2.12) asymptotically stable?
 
-    Returns (stable, worst, reason) of :func:`flexbot_sim.linearize.stability_report`: ``worst``
+    Returns (stable, worst, reason) of :func:`flexbot_description.linearize.stability_report`: ``worst``
     is the largest real part of the closed-loop poles [1/s] for dt=None, the largest pole
     modulus for a sampled loop; stable means Re(s) < -margin (sampled: ln|z|/dt).  Bad input
     (non-finite or negative gains, a bad dt, delay or velocity model) gives (False, nan, the
     error message): a verdict for a service reply, never an exception.
     """
     if not isinstance(joint, TwoMass):
-        return False, float('nan'), (f'joint must be a flexbot_sim.linearize.TwoMass, got '
+        return False, float('nan'), (f'joint must be a flexbot_description.linearize.TwoMass, got '
                                      f'{type(joint).__name__}')
     try:
         return stability_report(joint, kp, kv, ki, dt=dt, delay_samples=delay_samples,
@@ -72,9 +73,9 @@ def check_gains_stable(params, model, kp, kv, ki, q, dt, delay_samples: int = 0,
 
     Per joint j and per posture in ``q`` ((6,) or (k, 6) load-side positions): the two-mass
     model of Fig 2.1 with J_l = M_l(q)_jj (pinocchio crba via
-    :func:`flexbot_sim.linearize.two_mass_parameters`, payload of ``model``), closed by the
+    :func:`flexbot_description.linearize.two_mass_parameters`, payload of ``model``), closed by the
     sampled cascade of :class:`~flexbot_control.cascade.PPICascade` at period ``dt``; the test
-    is :func:`flexbot_sim.linearize.stability_report` (all |z| < 1 with ``margin``).  Postures
+    is :func:`flexbot_description.linearize.stability_report` (all |z| < 1 with ``margin``).  Postures
     giving the same J_l for a joint are checked once (e.g. every sample of a joint-1 arc: M_jj
     depends on the outboard joints only).
 

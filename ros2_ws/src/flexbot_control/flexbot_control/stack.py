@@ -17,7 +17,11 @@ import sys
 import rclpy
 
 from flexbot_control.servo_node import ServoLoop, ServoSupervisor, spin_loop_process
-from flexbot_sim.sim_node import SimNode
+from flexbot_runtime.components import ComponentNotFound, load_component
+
+# the simulator, loaded by its registered name (flexbot_runtime.components): flexbot_control
+# does not depend on flexbot_sim, and the servo runs where no simulator is installed
+SIM_COMPONENT = 'flexbot_sim::SimNode'
 
 
 COUPLINGS = ('direct', 'topics')
@@ -35,7 +39,7 @@ def build_stack(context=None, with_recorder=True, record=None, coupling='direct'
     separate processes do, an in-process DDS round trip per sample."""
     if coupling not in COUPLINGS:
         raise ValueError(f'coupling must be one of {COUPLINGS}, not {coupling!r}')
-    sim = SimNode(context=context)
+    sim = load_component(SIM_COMPONENT)(context=context)
     loop = ServoLoop(context=context, subscribe_samples=coupling == 'topics')
     if coupling == 'direct':
         sim.attach_controller(loop)
@@ -102,6 +106,12 @@ def main(args=None):
     try:
         nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,
                                         record=opts.record, coupling=opts.coupling)
+    except ComponentNotFound as exc:            # no simulator installed: say so, exit 2
+        rclpy.logging.get_logger('stack').fatal(
+            f'cannot start: {exc}. The stack composes the simulator with the servo; without '
+            'it run the servo alone: ros2 run flexbot_control servo')
+        rclpy.try_shutdown()
+        return 2
     except ValueError as exc:                   # a bad parameter: say which, exit 2
         rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
         rclpy.try_shutdown()

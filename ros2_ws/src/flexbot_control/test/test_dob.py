@@ -9,7 +9,7 @@ from flexbot_control.dob import (OMEGA_N, DOBController, dob_equivalent_controll
                                  dob_frequency_response, hinf_norm_grid,
                                  pid_velocity_form, q_filter,
                                  small_gain_ct_condition, small_gain_q_condition)
-from flexbot_sim.linearize import TwoMass, two_mass_tf
+from flexbot_description.linearize import TwoMass, two_mass_tf
 
 DT = 0.5e-3
 FREQS = np.logspace(-2, 2, 150)

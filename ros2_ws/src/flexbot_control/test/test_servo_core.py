@@ -12,9 +12,9 @@ from flexbot_control.cascade import TABLE_3_1_FINAL, TABLE_3_1_INITIAL, identifi
 from flexbot_control.servo_core import GAIN_PRESETS, ServoCore
 from flexbot_control.stability import check_gains_stable
 from flexbot_control.tasks import make_task
-from flexbot_sim.description import build_model
+from flexbot_description.model import build_model
 from flexbot_sim.dynamics import FlexibleJointRobot
-from flexbot_sim.params import load_robot_params
+from flexbot_sim.truth import load_truth_params
 from flexbot_sim.sensors import MotorEncoders, ToolImu
 
 DT = 5e-4
@@ -22,7 +22,7 @@ DT = 5e-4
 
 @pytest.fixture(scope='module')
 def setup():
-    p = load_robot_params()
+    p = load_truth_params()
     model = build_model(p)
     traj = make_task('arc:joint_1', model=model, start_q=p.posture('home'), dt=DT,
                      position_lower=p.position_lower, position_upper=p.position_upper,

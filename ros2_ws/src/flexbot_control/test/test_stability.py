@@ -1,4 +1,4 @@
-"""The servo's gain checks (flexbot_control.stability) on top of flexbot_sim.linearize's closed
+"""The servo's gain checks (flexbot_control.stability) on top of flexbot_description.linearize's closed
 loop (whose poles are tested against the hand-expanded polynomial in flexbot_sim's
 test_sim_closed_loop.py)."""
 
@@ -7,9 +7,9 @@ import pytest
 
 from flexbot_control.cascade import TABLE_3_1_FINAL, TABLE_3_1_INITIAL, identification_gains
 from flexbot_control.stability import TwoMassJoint, check_gains_stable, is_stable
-from flexbot_sim.description import build_model
-from flexbot_sim.linearize import TwoMass, two_mass_parameters
-from flexbot_sim.params import load_robot_params
+from flexbot_description.model import build_model
+from flexbot_description.linearize import TwoMass, two_mass_parameters
+from flexbot_description.params import load_robot_params
 
 JM, JL, N, KJ, DJ, DM = 0.003, 60.0, 150.0, 1.5e5, 100.0, 0.01
 JOINT = TwoMass(JM, JL, N, KJ, DJ, DM)

@@ -3,8 +3,8 @@
 import numpy as np
 import pinocchio as pin
 import pytest
-from flexbot_sim.description import build_model
-from flexbot_sim.params import load_robot_params
+from flexbot_description.model import build_model
+from flexbot_description.params import load_robot_params
 
 from flexbot_control.tasks import ARC_AMPLITUDE, make_task, min_jerk
 

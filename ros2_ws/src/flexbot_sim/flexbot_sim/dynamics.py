@@ -43,8 +43,8 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 
-from .description import build_model, payload_inertia, validate_payload
-from .params import RobotParams
+from flexbot_description.model import build_model, payload_inertia, validate_payload
+from flexbot_description.params import RobotParams
 
 N_J = 6
 # integrator margins (see module docstring)
@@ -127,7 +127,7 @@ class FlexibleJointRobot:
     """Six flexible joints, eqs. 2.9-2.10, integrated one servo sample at a time.
 
     ``FlexibleJointRobot(params, substeps=None, dt=5e-4, payload_mass=None, payload_com=None,
-    q0=None)``: ``params`` from :func:`flexbot_sim.params.load_robot_params`; ``substeps`` per
+    q0=None)``: ``params`` from :func:`flexbot_sim.truth.load_truth_params`; ``substeps`` per
     servo sample (default :func:`default_substeps` for the nominal sample ``dt``); payload
     (default: the file's) on tool0; the robot starts in static equilibrium at ``q0`` (default:
     the 'home' posture), brakes off, nothing locked, friction/damping/TE on.

@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .description import TOOL_FRAME
-from .params import RobotParams
+from flexbot_description.model import TOOL_FRAME
+from flexbot_description.params import RobotParams
 
 N_J = 6
 

@@ -36,19 +36,17 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool
 
-from flexbot_sim.cdr import CdrTemplate, raw_publisher
-from flexbot_sim.description import urdf_string
+from flexbot_description.joints import JOINT_NAMES
+from flexbot_description.model import robot_description
+from flexbot_runtime.cdr import CdrTemplate, raw_publisher
+from flexbot_runtime.qos import STREAM_QOS
 from flexbot_sim.dynamics import FlexibleJointRobot
-from flexbot_sim.params import JOINT_NAMES, load_robot_params
 from flexbot_sim.sensors import MotorEncoders, ToolImu
-from flexbot_sim.spinning import (apply_cpu_affinity_parameter, make_loop_executor,
+from flexbot_sim.truth import load_truth_params
+from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,
                                   quiet_at_shutdown, spin_until_shutdown)
 
-# Sample-stream QoS: reliable with a deep history, so that a recorder or a servo that falls
-# behind for a moment loses nothing (the lockstep loop never has more than one sample in flight).
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+__all__ = ['SimNode', 'STREAM_QOS', 'main']     # STREAM_QOS: flexbot_runtime.qos, the contract
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -77,8 +75,8 @@ class SimNode(Node):
         dp('initial_positions', [0.0], _desc('load-side start posture [rad] (6 values); '
                                              'overrides initial_posture when 6 are given',
                                              read_only=True))
-        dp('params_file', '', _desc('robot parameter file; empty = flexbot_sim '
-                                    'config/m16ib20.yaml', read_only=True))
+        dp('params_file', '', _desc('the plant\'s truth (parameter file); empty = flexbot_sim '
+                                    'config/m16ib20_truth.yaml', read_only=True))
         dp('lockstep_timeout', 1.0, _desc('lockstep: seconds without the awaited command '
                                           'before brakes engage and the sim streams on the '
                                           'wall clock'))
@@ -92,7 +90,7 @@ class SimNode(Node):
         dp('brakes_on_start', True, _desc('engage all brakes at start', read_only=True))
         dp('cpu_affinity', [-1], _desc('CPUs to pin this process to (all its threads), e.g. '
                                        '[0]; [-1] or [] = no pinning (see '
-                                       'flexbot_sim.spinning.set_cpu_affinity)', read_only=True))
+                                       'flexbot_runtime.spinning.set_cpu_affinity)', read_only=True))
         dp('coupled_slice', 0.004, _desc('in-process coupling (the composed stack), lockstep: '
                                          'wall seconds of samples stepped per executor turn '
                                          'before services, timers and observers run '
@@ -108,7 +106,7 @@ class SimNode(Node):
             raise ValueError(f'parameter rate must be within 10..20000 Hz, not {self.rate}')
         self.dt = 1.0 / self.rate
         self.dt_ns = int(round(1e9 / self.rate))
-        self.params = load_robot_params(gp('params_file').value or None)
+        self.params = load_truth_params(gp('params_file').value or None)
         substeps = int(gp('substeps').value) or None
         q0 = self._initial_posture()
         self.robot = FlexibleJointRobot(self.params, substeps=substeps, dt=self.dt, q0=q0)
@@ -143,7 +141,7 @@ class SimNode(Node):
         self._controller = None          # in-process controller (attach_controller)
         self._enc_pos = self._enc_vel = None
 
-        # --- message templates (fixed layout CDR: see flexbot_sim.cdr)
+        # --- message templates (fixed layout CDR: see flexbot_runtime.cdr)
         names = list(JOINT_NAMES)
         zeros = [0.0] * 6
         self.t_enc = CdrTemplate(JointState(name=names, position=zeros, velocity=zeros,
@@ -174,7 +172,7 @@ class SimNode(Node):
         self.p_clock = self.create_publisher(Clock, '/clock', STREAM_QOS)
         self.p_status = self.create_publisher(SimStatus, '/flexbot/sim/status', 10)
         # the per-sample fast path: views into the templates, publish_raw without rclpy's
-        # per-call wrapper (flexbot_sim.cdr.raw_publisher)
+        # per-call wrapper (flexbot_runtime.cdr.raw_publisher)
         te, tl, ti, tp = self.t_enc, self.t_load, self.t_imu, self.t_pose
         self._v_enc = (te.doubles_view('position', 6), te.doubles_view('velocity', 6),
                        te.doubles_view('effort', 6))
@@ -193,7 +191,7 @@ class SimNode(Node):
         self.raw_publish = {pub.topic_name: raw_publisher(pub) for pub in (
             self.p_enc, self.p_imu, self.p_load, self.p_pose, self.p_clock)}
         self.p_desc = self.create_publisher(String, '/robot_description', LATCHED_QOS)
-        self.p_desc.publish(String(data=urdf_string(self.params)))
+        self.p_desc.publish(String(data=robot_description()))
         self.s_cmd = self.create_subscription(MotorCommand, '/flexbot/motor/command',
                                               self.on_command, STREAM_QOS, raw=True)
         self.create_service(Reset, '/flexbot/sim/reset', self.on_reset)

@@ -1,13 +1,13 @@
 """Shared fixtures of the flexbot_sim unit tests (the physics core, no ROS)."""
 import pytest
 
-from flexbot_sim.params import load_robot_params
+from flexbot_sim.truth import load_truth_params
 
 
 @pytest.fixture(scope='session')
 def params():
     """The robot parameter file of the package, loaded once."""
-    return load_robot_params()
+    return load_truth_params()
 
 
 # Dissertation Table 2.1: identification gains, one row per joint under test (motor side,

@@ -5,7 +5,7 @@ import control
 import numpy as np
 import pytest
 
-from flexbot_sim import linearize as lin
+from flexbot_description import linearize as lin
 
 JM, JL, N, KJ, DJ, DM = 0.003, 60.0, 150.0, 1.5e5, 100.0, 0.01
 JOINT = lin.TwoMass(JM, JL, N, KJ, DJ, DM)

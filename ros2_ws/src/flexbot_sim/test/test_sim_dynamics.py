@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from flexbot_sim import linearize as lin
+from flexbot_description import linearize as lin
 from flexbot_sim.dynamics import (OSC_LIMIT, RATE_LIMIT, FlexibleJointRobot, default_substeps,
                                   fastest_eigenvalues, measure_joint_frf)
 

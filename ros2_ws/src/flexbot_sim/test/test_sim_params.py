@@ -1,15 +1,24 @@
-"""The parameter file: validation, and the constraints of DESIGN.md sec. 4 checked on the
-two-mass model of each joint (eqs. 2.3, 2.7, 2.12, 3.17) at the identification posture."""
+"""The parameter files: validation, and the constraints of DESIGN.md sec. 4 checked on the
+two-mass model of each joint (eqs. 2.3, 2.7, 2.12, 3.17) at the identification posture, on the
+plant's truth (flexbot_sim) AND on the nominal model the servo and the tuners use
+(flexbot_description): both must look like the robot of the dissertation."""
 import copy
 
 import numpy as np
 import pytest
 import yaml
 
-from flexbot_sim import linearize as lin
-from flexbot_sim.params import load_robot_params, params_from_dict
+from flexbot_description import linearize as lin
+from flexbot_description.params import load_robot_params, params_from_dict
+from flexbot_sim.truth import load_truth_params
 
 DT = 5e-4
+
+
+@pytest.fixture(scope='module', params=['truth', 'nominal'])
+def params(request):
+    """Each test runs on the truth file and on the nominal file."""
+    return load_truth_params() if request.param == 'truth' else load_robot_params()
 
 
 @pytest.fixture(scope='module')
@@ -90,11 +99,11 @@ def test_bad_files_raise_naming_the_key(raw, mutate, needle):
 
 def test_missing_file_raises(tmp_path):
     with pytest.raises(ValueError, match='not found'):
-        load_robot_params(str(tmp_path / 'nope.yaml'))
+        load_truth_params(str(tmp_path / 'nope.yaml'))
     p = tmp_path / 'bad.yaml'
     p.write_text('joints: [1, 2\n')
     with pytest.raises(ValueError, match='invalid YAML'):
-        load_robot_params(str(p))
+        load_truth_params(str(p))
 
 
 def test_j1_j3_flexible_near_10_hz(two_mass):

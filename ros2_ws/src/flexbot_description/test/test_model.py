@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from flexbot_sim.description import build_model, default_urdf_path, urdf_string
+from flexbot_description.model import build_model, default_urdf_path, urdf_string
 
 # DESIGN.md section 4, copied from the table (origin, axis, lower, upper, velocity)
 DESIGN_TABLE = {
@@ -22,7 +22,7 @@ DESIGN_TABLE = {
 
 def test_committed_urdf_equals_generated(params):
     path = default_urdf_path()
-    assert os.path.isfile(path), 'run: python -m flexbot_sim.description'
+    assert os.path.isfile(path), 'run: python -m flexbot_description.model'
     with open(path, encoding='utf-8') as fh:
         assert fh.read() == urdf_string(params)
 

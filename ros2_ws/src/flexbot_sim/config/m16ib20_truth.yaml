@@ -1,4 +1,7 @@
-# FlexBot: every physical number of the simulated FANUC M-16iB/20-like arm.
+# FlexBot TRUTH: every physical number of the simulated FANUC M-16iB/20-like arm, the plant as it
+# is.  Only the simulator reads this file (DESIGN.md section 7); the servo and the tuners work
+# from the nominal model of flexbot_description (config/m16ib20_nominal.yaml), which differs
+# from this file the way a catalogue differs from a robot.
 #
 # Units SI. "motor side" = before the reducer (rad of the motor shaft), "load side" = after it.
 # Equations refer to M. Chan's dissertation (eqs. 2.1-2.13, 2.9-2.10, 3.17); DESIGN.md = ../shared
@@ -11,7 +14,6 @@
 #     reducer modes above (25-60 Hz);
 #   * the gains of Table 2.1 and Table 3.1 (motor side, Kp [1/s], Kv [N m s/rad], Ki [N m/rad],
 #     C(s) of eq. 2.12) stabilise eq. 2.3, also with a one-sample (0.5 ms) delay.
-# Regenerate urdf/m16ib20.urdf after editing: python -m flexbot_sim.description
 
 joint_names: [joint_1, joint_2, joint_3, joint_4, joint_5, joint_6]   # DESIGN.md sec. 3
 

@@ -1,10 +1,10 @@
-"""flexbot_sim.spinning: CPU pinning of a process (the nodes' cpu_affinity parameter)."""
+"""flexbot_runtime.spinning: CPU pinning of a process (the nodes' cpu_affinity parameter)."""
 import os
 import threading
 
 import pytest
 
-from flexbot_sim.spinning import set_cpu_affinity
+from flexbot_runtime.spinning import set_cpu_affinity
 
 
 @pytest.fixture

@@ -5,8 +5,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from flexbot_sim import linearize as lin
-from flexbot_sim.description import build_model
+from flexbot_description import linearize as lin
+from flexbot_description.model import build_model
 
 TM = lin.TwoMass(Jm=0.004, Jl=48.0, N=145.0, kj=1.3e5, dj=150.0, dm=0.0014)
 

@@ -1,12 +1,18 @@
-"""Robot parameters of the simulated FANUC M-16iB/20-like arm, loaded from one YAML file.
+"""Robot parameter files of the FANUC M-16iB/20-like arm: one schema, two files.
 
-The file (``config/m16ib20.yaml``) holds every physical number of the model: the per-joint
+* the NOMINAL model (this package's ``config/m16ib20_nominal.yaml``, the default of
+  :func:`load_robot_params`): what a user of a real M-16iB knows from catalogues and CAD, the
+  model the servo, the tuners and the identification start from (DESIGN.md section 7);
+* the plant's TRUTH (flexbot_sim's ``config/m16ib20_truth.yaml``): read by the simulator only.
+
+A file holds every physical number of the model: the per-joint
 parameters of the two-mass model of each joint (Fig. 2.1, eqs. 2.2 and 2.9-2.10: gear ratio N,
 rotor inertia J_m, motor damping d_m, reducer stiffness k_j and damping d_j, viscous and Coulomb
 friction on both sides, transmission error q~ = A sin(h theta_m + phi)), encoder resolution,
-joint limits, the kinematics of DESIGN.md section 4 with estimated link inertials, the default
-payload, the IMU noise figures (ADIS16400 datasheet) and named postures.  Each number carries its
-source or rationale as a YAML comment in that file.
+joint limits, the kinematics of DESIGN.md section 4 with link inertials, the default payload,
+the IMU noise figures (ADIS16400 datasheet) and named postures.  Each number carries its source
+or rationale (in the nominal file: its deviation from what the robot really is) as a YAML
+comment.  Sections the schema does not know (e.g. truth-only dynamics) are kept in ``raw``.
 
 ``load_robot_params`` validates the file and returns a :class:`RobotParams` with numpy arrays;
 every problem raises ``ValueError`` naming the offending key.  No rclpy here.
@@ -20,9 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
-N_JOINTS = 6
-JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, N_JOINTS + 1))
-LINK_NAMES = ('base_link',) + tuple(f'link_{i}' for i in range(1, N_JOINTS + 1))
+from .joints import JOINT_NAMES, LINK_NAMES, N_JOINTS
+
+NOMINAL_FILE = 'm16ib20_nominal.yaml'
 
 # Per-joint arrays: key -> must the values be strictly positive?
 _JOINT_KEYS_POSITIVE = {
@@ -78,7 +84,7 @@ class ImuParams:
 
 @dataclass
 class RobotParams:
-    """Every physical number of the robot (see config/m16ib20.yaml for sources).
+    """Every physical number of the robot (see the parameter file for sources).
 
     Per-joint arrays have shape (6,) in the order joint_1..joint_6; units SI, motor side for
     motor_* and torque_limit, load side for joint_*/load_*/te_amplitude/position_*/velocity_*.
@@ -124,22 +130,27 @@ class RobotParams:
 
 
 def default_params_path() -> str:
-    """The package's config/m16ib20.yaml: next to this module in a source tree, else the
-    installed share directory (ament_index_python)."""
-    here = os.path.dirname(os.path.abspath(__file__))
-    candidate = os.path.join(os.path.dirname(here), 'config', 'm16ib20.yaml')
+    """This package's nominal parameter file (config/m16ib20_nominal.yaml): next to this module
+    in a source tree, else the installed share directory (ament_index_python)."""
+    return package_file('config', NOMINAL_FILE)
+
+
+def package_file(*parts) -> str:
+    """A data file of flexbot_description (``config/...``, ``urdf/...``) in the source tree or
+    the installed share directory; ValueError naming both places when it is in neither."""
+    here = os.path.dirname(os.path.realpath(__file__))
+    candidate = os.path.join(os.path.dirname(here), *parts)
     if os.path.isfile(candidate):
         return candidate
     try:
         from ament_index_python.packages import get_package_share_directory
-        share = get_package_share_directory('flexbot_sim')
-        candidate2 = os.path.join(share, 'config', 'm16ib20.yaml')
+        candidate2 = os.path.join(get_package_share_directory('flexbot_description'), *parts)
         if os.path.isfile(candidate2):
             return candidate2
     except Exception:  # noqa: BLE001 - not installed / no ament index: report below
         pass
-    raise ValueError(f'robot parameter file not found (looked at {candidate} and the '
-                     'flexbot_sim share directory)')
+    raise ValueError(f'{os.path.join(*parts)} not found (looked at {candidate} and the '
+                     'flexbot_description share directory)')
 
 
 def _get(d: dict, key: str, where: str):
@@ -266,8 +277,8 @@ def _angle(v, key):
 
 
 def load_robot_params(path: str | None = None) -> RobotParams:
-    """Load and validate the robot parameter file (default: the package's
-    config/m16ib20.yaml, located next to this module or via ament_index_python)."""
+    """Load and validate a robot parameter file (default: the NOMINAL model,
+    config/m16ib20_nominal.yaml of this package)."""
     if path is None:
         path = default_params_path()
     if not os.path.isfile(path):

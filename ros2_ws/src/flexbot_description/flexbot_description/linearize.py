@@ -9,11 +9,12 @@
 * :func:`motor_state_space` (eq. 2.2), :func:`pid_tf` (eq. 2.12), :func:`discrete_pid_tf` and
   :func:`closed_loop_poles` / :func:`stability_report` / :func:`closed_loop_stable`: the
   closed loop of eq. 2.12 on eq. 2.3, continuous or sampled the way the servo runs it (ZOH
-  plant, the trapezoidal integrator of flexbot_control.cascade.PPICascade, backward-difference
+  plant, the trapezoidal integrator of the servo's PPICascade (flexbot_control.cascade), backward-difference
   or measured velocity, optional whole-sample delays).  This is the one implementation of the
-  closed-loop check: the parameter tests here use it for Tables 2.1 and 3.1, and
-  flexbot_control.stability builds the servo's set_gains check on it (flexbot_control depends
-  on flexbot_sim, not the reverse).
+  closed-loop check: the parameter tests of flexbot_sim use it for Tables 2.1 and 3.1 on the
+  truth and the nominal file, flexbot_control.stability builds the servo's set_gains check on
+  it, and the tuners' barrier functions use it (each with the parameters it may know: the
+  servo and the tuners the nominal model or what identification measured).
 
 Load-side viscous friction (D_l of eq. 2.9) has no place in eqs. 2.3-2.8 and is left out, as in
 the dissertation.  No rclpy here.
@@ -26,8 +27,9 @@ import control
 import numpy as np
 import pinocchio as pin
 
-from .description import build_model
-from .params import JOINT_NAMES, RobotParams
+from .joints import JOINT_NAMES, joint_index  # noqa: F401 - re-exported
+from .model import build_model
+from .params import RobotParams
 
 TF_KINDS = ('theta_m/u', 'theta_l/u', 'dtheta_m/u', 'ddtheta_l/u', 'damped_inertia')
 
@@ -62,19 +64,6 @@ class TwoMass:
     def reduced_inertia(self) -> float:
         """J = J_m + J_l / N^2 of eq. 3.17 [kg m^2], motor side."""
         return self.Jm + self.Jl / self.N ** 2
-
-
-def joint_index(joint) -> int:
-    """0-based index of a joint given as 0..5 or 'joint_1'..'joint_6'; ValueError otherwise."""
-    if isinstance(joint, str):
-        if joint not in JOINT_NAMES:
-            raise ValueError(f'unknown joint {joint!r}; known: {list(JOINT_NAMES)}')
-        return JOINT_NAMES.index(joint)
-    if isinstance(joint, (bool, np.bool_)) or not isinstance(joint, (int, np.integer)):
-        raise ValueError(f'joint must be an index 0..5 or a joint name, got {joint!r}')
-    if not 0 <= int(joint) < len(JOINT_NAMES):
-        raise ValueError(f'joint index {joint} out of range 0..5')
-    return int(joint)
 
 
 def _posture(params: RobotParams, q) -> np.ndarray:
@@ -200,7 +189,7 @@ def _static_gain(d, dt):
 
 
 def _tustin_pi(Kv, Ki, dt):
-    """Kv + Ki * dt/2 (z + 1)/(z - 1): the PI of flexbot_control.cascade.PPICascade."""
+    """Kv + Ki * dt/2 (z + 1)/(z - 1): the PI of the servo's PPICascade (flexbot_control.cascade)."""
     if Ki == 0.0:       # no integrator: no cancelled pole/zero pair at z = 1
         return control.tf([Kv], [1.0], dt)
     return control.tf([Kv + 0.5 * Ki * dt, -Kv + 0.5 * Ki * dt], [1.0, -1.0], dt)
@@ -247,9 +236,10 @@ def closed_loop_poles(tm: TwoMass, Kp: float, Kv: float, Ki: float, dt: float | 
 
     ``dt`` given: sampled (z-plane): the plant of eq. 2.2 under a zero-order hold (c2d), then
     ``delay_samples`` whole samples of torque delay, and the discrete cascade of
-    flexbot_control.cascade.PPICascade (trapezoidal integrator) with the motor velocity
+    the servo's PPICascade (flexbot_control.cascade) (trapezoidal integrator) with the motor velocity
     ``velocity='difference'`` (backward difference of the encoder position, as
-    flexbot_sim.sensors.MotorEncoders gives it: :func:`discrete_pid_tf`) or ``'measured'``
+    the robot's encoders give it, flexbot_sim.sensors.MotorEncoders in the simulator:
+    :func:`discrete_pid_tf`) or ``'measured'``
     (the true dtheta_m sampled)."""
     Kp, Kv, Ki = _check_gains(Kp, Kv, Ki)
     _check_velocity(velocity)

@@ -1,0 +1,1 @@
+"""FlexBot robot description: URDF, nominal parameters, two-mass joint model (no rclpy)."""
