@@ -19,7 +19,7 @@ u_{j+1} - u_inf = Q (1 - L P) (u_j - u_inf), and for trials long against the loo
 (Parseval on the lifted system, the finite-trial edges aside)
 ||u_{j+1} - u_inf||_2 <= rho ||u_j - u_inf||_2 with
 
-    rho = sup over 0 < omega <= pi / dt of |Q(e^{j omega dt}) (1 - L(e^{j omega dt}) P(e^{j omega dt}))|
+    rho = sup_{0 < w <= pi} |Q(e^{jw}) (1 - L(e^{jw}) P(e^{jw}))|     (w = omega dt)
 
 (:func:`convergence_number`).  rho < 1 means monotone convergence of u (and of e to e_inf =
 e_0 - P u_inf); rho > 1 means growth of the components near the worst frequency, which the
