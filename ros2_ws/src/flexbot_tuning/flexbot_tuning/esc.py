@@ -27,14 +27,18 @@ Use (the tuner node's view)::
   (filters cleared, a new unperturbed reference iteration, the window refills).
 
 Scaling (D_k of eq 3.2).  The text uses D_k = I, but Kp (~10), Kv (~0.2) and Ki (~0.1) differ by
-two orders.  The seeker works in relative gains theta = x / x_1 (element-wise) and a cost
-normalised by J(x_1): Jt(theta) = J(x_1 theta) / J(x_1).  Amplitudes are relative (default 0.1:
-"10 % of their initial value", sec 3.7), the gradient is estimated in these units, and the step
-theta_{k+1} = theta_k - alpha_k (grad Jt + grad Bt) is eq 3.2 with D = I in (theta, Jt); in the
-gains themselves it is eq 3.2 with D_k = diag(x_1)^2 / J(x_1), positive definite.  So
-alpha_0 = alpha_r = 0.5 mean what they say whatever the gains' units.  The barrier (sec 3.4)
-enters the same normalisation, Bt = B / J(x_1), with its analytic gradient (eq 3.15), computed
-apart from the measured cost's gradient.
+two orders.  Costs are normalised by J(x_1) and gains measured in units u_i: the step is eq 3.2
+with D = I in (x/u, J/J(x_1)), i.e. in the gains themselves D_k = diag(u)^2 / J(x_1), positive
+definite.  ``scaling='amplitude'`` (default): u_i = a_i x_1,i, the gain's perturbation amplitude
+(a_i = 0.1 relative: "10 % of their initial value", sec 3.7); ``'relative'``: u_i = x_1,i.  Why
+the amplitude unit: the centre moves once per iteration while the sliding-window estimate only
+renews 1/N of its data per iteration, so the loop gain per iteration alpha lambda(Hessian in
+units u) must stay well below 1/N; in amplitude units a Hessian of order 1 in relative gains
+becomes a^2 = 0.01 and alpha_0 = 0.5 converges (test: a quadratic of relative Hessian ~3
+converges in ~300 iterations), while in relative units alpha_0 = 0.5 moves gains by tens of
+percent per iteration and the delayed loop oscillates.  ``gradient_relative`` is always
+d(J/J(x_1))/d(x/x_1).  The barrier (sec 3.4) enters the same normalisation, B/J(x_1), with its
+analytic gradient (eq 3.15), computed apart from the measured cost's gradient.
 
 Gradient estimators (``method``):
 * ``'demodulation'`` (default, the text's Fig 3.1): band-pass p_i (eq 3.5, scipy.signal.lfilter

@@ -1,0 +1,140 @@
+"""ESC core (eqs 3.4-3.9) against closed forms and known quadratic costs."""
+import numpy as np
+import pytest
+from scipy import signal
+
+from flexbot_tuning import esc
+
+X1 = np.array([10.0, 0.23, 0.1])          # Table 3.1 J1 initial gains
+G = np.array([-1.0, -0.5, 0.3])           # gradient of J/J1 w.r.t. x/x1 - 1
+H = np.array([[2.0, 0.3, 0.0], [0.3, 3.0, 0.2], [0.0, 0.2, 1.0]])
+
+
+def cost(x, noise=0.0, rng=None):
+    th = x / X1 - 1.0
+    j = 100.0 * (1.0 + G @ th + 0.5 * th @ H @ th)
+    return j + (noise * rng.standard_normal() if rng is not None else 0.0)
+
+
+def test_perturbation_is_eq_3_4():
+    n = np.arange(5)
+    e = esc.perturbation(n, [0.1, 0.2], [0.3, 1.1])
+    assert e.shape == (5, 2)
+    np.testing.assert_allclose(e[:, 1], 0.2 * np.sin(1.1 * n))
+    with pytest.raises(ValueError, match='frequencies'):
+        esc.perturbation(1, [0.1, 0.2], [0.3])
+
+
+def test_independence_passes_paper_and_flags_dependent_sets():
+    assert esc.check_independence(esc.PAPER_FREQUENCIES) is None
+    assert esc.check_independence(esc.PAPER_FREQUENCIES, max_order=3) is None
+    r = esc.check_independence(np.array([0.3, 0.5, 0.8]) * np.pi)      # 0.3 = 0.8 - 0.5
+    assert r is not None and r.value < 1e-12
+    r = esc.check_independence(np.array([0.2, 0.4, 0.7]) * np.pi)      # 0.4 = 2 * 0.2
+    assert r is not None and r.value < 1e-12
+    r = esc.check_independence(np.array([0.7, 0.6, 0.45]) * np.pi)     # 2*0.7 = 1.4 -> 0.6
+    assert r is not None and 'aliased' in r.text
+    assert esc.check_independence(np.array([0.3, 0.5, 0.98]) * np.pi) is not None   # near pi
+    assert esc.check_independence(np.array([0.01, 0.5, 0.7]) * np.pi) is not None   # near 0
+
+
+def test_proposed_sets_are_distinct_and_independent():
+    f = esc.propose_frequencies(2)
+    assert f.size == 6 and np.allclose(f[:3], esc.PAPER_FREQUENCIES)
+    assert len(set(np.round(f, 9))) == 6
+    assert esc.check_independence(f) is None
+    with pytest.raises(ValueError, match='independent frequencies fit'):
+        esc.propose_frequencies(6)
+
+
+@pytest.mark.parametrize('w', esc.PAPER_FREQUENCIES)
+def test_bandpass_unit_gain_and_lag_at_centre(w):
+    num, den = esc.bandpass_coefficients(w)
+    _, h = signal.freqz(num, den, worN=[w])
+    assert abs(abs(h[0]) - 1.0) < 1e-12
+    # eq 3.5 as printed: phase -omega/2 at omega (analytic for the resonator's poles)
+    # (to first order in b; measured deviation <= 0.022 rad at 0.467 pi)
+    assert abs(esc.bandpass_phase(w) + w / 2) < 0.03
+
+
+def _steady_estimate(delay, w=0.293 * np.pi, a=0.1, g=0.7, n=400, window=60):
+    est = esc.GradientEstimator([a], [w], window=window, delay=delay)
+    out = None
+    for k in range(n):
+        out = est.update(k, g * a * np.sin(w * k))
+    return out[0]
+
+
+def test_demodulation_recovers_single_gradient_and_one_step_factor():
+    w = 0.293 * np.pi
+    # residual: the N-sample moving average at 2 omega, |sin(N w)| / (N sin w) <= 1/(N sin w)
+    ripple = 1.0 / (60 * abs(np.sin(w)))
+    assert abs(_steady_estimate('phase') - 0.7) < 0.7 * ripple
+    # the text's literal eps_{n-1}: off in phase by omega + arg p (~ omega/2) -> that cosine
+    factor = np.cos(w + esc.bandpass_phase(w))
+    assert 0.85 < factor < 0.95
+    assert abs(_steady_estimate('one_step') - 0.7 * factor) < 0.7 * ripple
+
+
+def test_regression_recovers_quadratic_gradient_with_noise_in_window():
+    rng = np.random.default_rng(3)
+    a = np.full(3, 0.1)
+    sigma = 0.05                        # cost noise, 0.05 % of J
+    est = esc.GradientEstimator(a, esc.PAPER_FREQUENCIES, window=20, method='regression')
+    out = None
+    for n in range(20):
+        x = X1 * (1 + esc.perturbation(n, a, esc.PAPER_FREQUENCIES))
+        out = est.update(n, cost(x, sigma, rng) / 100.0 - 1.0)
+    assert out is not None
+    # bound: Hessian leakage a * |H| ~ 0.1 * 3 through the band-passes, plus noise
+    assert np.max(np.abs(out - G)) < 0.1
+
+
+def test_demodulation_quadratic_error_is_the_texts_leakage():
+    """Paper's method on the same cost: Kp and Ki channels leak (0.293 pi vs 0.313 pi)."""
+    num, den = esc.bandpass_coefficients(esc.PAPER_FREQUENCIES[0])
+    leak = abs(signal.freqz(num, den, worN=[esc.PAPER_FREQUENCIES[2]])[1][0])
+    assert 0.5 < leak < 0.7
+    a = np.full(3, 0.1)
+    est = esc.GradientEstimator(a, esc.PAPER_FREQUENCIES, window=40)
+    for n in range(120):
+        out = est.update(n, cost(X1 * (1 + esc.perturbation(n, a, esc.PAPER_FREQUENCIES)))
+                         / 100.0 - 1.0)
+    assert abs(out[1] - G[1]) < 0.1                    # the isolated Kv channel
+    assert abs(out[0] - G[0]) < leak * abs(G[2]) + 0.1  # Kp: within the Ki leakage
+
+
+@pytest.mark.parametrize('method', esc.METHODS)
+def test_esc_loop_converges_on_quadratic(method):
+    s = esc.ExtremumSeeker(X1, method=method)
+    for _ in range(500):
+        s.tell(cost(s.next_parameters()))
+    th_opt = -np.linalg.solve(H, G)
+    j_opt = cost(X1 * (1 + th_opt))
+    assert cost(s.x) - j_opt < 0.05 * (100.0 - j_opt)
+    assert np.max(np.abs(s.x / X1 - 1 - th_opt)) < 0.05
+    assert len(s.history) == 500 and s.history[-1].updated
+    assert s.history[18].gradient is None and s.history[19].gradient is not None
+
+
+def test_unstable_restores_last_good_and_shrinks_step():
+    s = esc.ExtremumSeeker(X1, method='regression')
+    for _ in range(25):
+        s.tell(cost(s.next_parameters()))
+    good = s.last_good.copy()            # the centre the last (stable) iteration ran at
+    s.x = s.x * 1.5                      # pretend an update went too far
+    rec = s.tell_unstable()
+    assert not rec.stable and np.allclose(s.x, good) and s.alpha0 == 0.25
+    assert np.allclose(s.next_parameters(), good)      # restart: unperturbed reference first
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match='multiple of 3'):
+        esc.ExtremumSeeker([1.0, 2.0])
+    with pytest.raises(ValueError, match='finite'):
+        esc.ExtremumSeeker([1.0, np.nan, 1.0])
+    s = esc.ExtremumSeeker(X1)
+    with pytest.raises(ValueError, match='cost'):
+        s.tell(np.nan)
+    with pytest.raises(ValueError, match='window'):
+        esc.GradientEstimator([0.1], [1.0], window=1)
