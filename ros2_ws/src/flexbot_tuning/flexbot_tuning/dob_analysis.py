@@ -639,9 +639,9 @@ def analyze_dob(g, c_gains, ct_gains, q_bandwidth_hz=Q_BANDWIDTH_HZ, dt=SAMPLE_T
             diffs.append(f'{ch_c.name}: continuous {"ok" if ch_c.ok else "fails"}, sampled '
                          f'{"ok" if ch_d.ok else "fails"} ({(ch_d if ch_c.ok else ch_c).sentence})')
     if cont.closed_loop_stable != samp.closed_loop_stable:
-        diffs.append(f'nominal loop: continuous {"stable" if cont.closed_loop_stable else "unstable"}'
-                     f', sampled {"stable" if samp.closed_loop_stable else "unstable"} (worst '
-                     f'{_fmt_root(samp.worst_pole, dt)})')
+        word = {True: 'stable', False: 'unstable'}
+        diffs.append(f'nominal loop: continuous {word[cont.closed_loop_stable]}, sampled '
+                     f'{word[samp.closed_loop_stable]} (worst {_fmt_root(samp.worst_pole, dt)})')
     diffs.append(f'servo realisation of eq 4.3 vs eq 4.3 of the sampled blocks: largest relative '
                  f'difference {gap:.3g} at {gap_hz:.4g} Hz')
     return DOBAnalysis(cont, samp, tuple(diffs), gap, cg, tg, fq, dt, d)

@@ -67,7 +67,8 @@ def test_condition_4_7_and_4_8_first_order_closed_form(b, k, kt, wq):
 @pytest.mark.parametrize('bk_dt, q0', [(0.1, 0.5), (0.5, 0.9), (0.9, 0.6)])
 def test_condition_4_6_sampled_peaks_at_nyquist(bk_dt, q0):
     """Continuous: G = b/s, C = k, Q = q0:  |Q S| = q0 w / sqrt(w^2 + (b k)^2) rises to q0 as
-    w -> inf (the grid's top, 1e6 rad/s, gives q0 w/sqrt(w^2 + (b k)^2) there).  Sampled: the ZOH of b/s is exactly b dt/(z - 1); Q S = q0 (z - 1)/(z - r),
+    w -> inf (the grid's top, 1e6 rad/s, gives q0 w/sqrt(w^2 + (b k)^2) there).  Sampled: the
+    ZOH of b/s is exactly b dt/(z - 1); Q S = q0 (z - 1)/(z - r),
     r = 1 - b k dt.  |.|^2 = q0^2 (2 - 2 cos t)/(1 + r^2 - 2 r cos t), whose derivative in
     cos t is -2 q0^2 (1 - r)^2/(..)^2 < 0: it grows with t up to Nyquist, t = pi, where
     |.| = 2 q0/(1 + r) = 2 q0/(2 - b k dt) > q0.  The sampled norm exceeds the continuous one and
