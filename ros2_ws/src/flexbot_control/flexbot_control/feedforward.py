@@ -9,7 +9,10 @@ Load side (eq 2.11 with the load-side rigid-body terms of eq 2.9):
 Motor side, for a rigid transmission theta_m = N q (eq 2.10 with the spring torque = tau_l):
     tau_m = tau_l / N + J_m N ddq + d_m N dq
             [+ F_mc sgn(N dq) + (D_l dq + F_lc sgn(dq)) / N]   (optional nominal friction, off)
-F1: theta_m,ref = N q_ref, dtheta_m,ref = N dq_ref.
+F1: theta_m,ref = N q_ref, dtheta_m,ref = N dq_ref (eq 5.7, the dissertation's baseline), or
+with deflection compensation theta_m,ref = N (q_ref + tau_l,ref / k_j) (the reducer spring
+carries tau_l = k_j (theta_m / N - q) of eq 2.2, so this motor reference puts the LOAD on q_ref
+in steady state; k_j from the nominal model), see :func:`deflected_motor_reference`.
 
 Pinocchio has no batched rnea in its Python API, so the load torques come from a loop over the
 samples calling ``pinocchio.rnea`` (about 1 us per call for 6 DOF); everything after it (the motor
@@ -174,3 +177,24 @@ def motor_reference(q, dq, gear_ratio):
                          f'{dq.shape}')
     gr = _joint_vector('gear_ratio', gear_ratio, q.shape[-1], positive=True)
     return q * gr, dq * gr
+
+
+def deflected_motor_reference(q, dq, tau_l, dt, gear_ratio, stiffness):
+    """F1 with deflection compensation: theta_m,ref = N (q + tau_l / k_j) and its derivative
+    N (dq + d tau_l/dt / k_j) (arrays (T, n); d tau_l/dt by second-order central differences,
+    np.gradient, at the sample time dt). With a rigid-body reference tau_l of
+    :func:`load_torques`, the spring of eq 2.2 then holds the load on q in steady state instead of
+    letting it sag by tau_l / k_j (gravity: tau_g / k_j)."""
+    q = _as_samples('q', q)
+    n = q.shape[1]
+    dq = _as_samples('dq', dq, n)
+    tau_l = _as_samples('tau_l', tau_l, n)
+    if not (len(q) == len(dq) == len(tau_l)):
+        raise ValueError('q, dq and tau_l must have the same number of samples')
+    dt = float(dt)
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f'dt must be finite and > 0, got {dt!r}')
+    gr = _joint_vector('gear_ratio', gear_ratio, n, positive=True)
+    k = _joint_vector('stiffness', stiffness, n, positive=True)
+    dtau = np.gradient(tau_l, dt, axis=0) if len(tau_l) > 1 else np.zeros_like(tau_l)
+    return gr * (q + tau_l / k), gr * (dq + dtau / k)

@@ -23,6 +23,15 @@ feedforward alone then tracks within 1e-6 rad (see the tests).
 Gains: :meth:`ServoCore.set_gains` refuses gains that would make a joint's two-mass model
 unstable in the sampled loop (:func:`flexbot_control.stability.check_gains_stable`), unless
 forced.
+
+Supervision off the loop (as ros2_control prepares a controller before it activates it): every
+change has a *prepare* step that does the work (the RNE feedforward of a whole trajectory, the
+stability check of new gains, the discretised DOB realisation, an identification experiment)
+without touching what the loop reads, and an *install* step that only checks the state and swaps
+references: :meth:`prepare_trajectory` / :meth:`install_task`,
+:meth:`prepare_gains` / :meth:`install_gains`, :meth:`prepare_mode` / :meth:`apply_mode`. The servo node
+runs the prepare steps outside the loop's lock and holds it only for the install steps. The
+prepare steps use their own pinocchio data, never the loop's.
 """
 from dataclasses import dataclass, field
 
@@ -33,7 +42,8 @@ from flexbot_control.cascade import (TABLE_3_1_FINAL, TABLE_3_1_INITIAL, PPICasc
 from flexbot_control.cost import iteration_metrics
 from flexbot_control.dob import DOBController
 from flexbot_control.excitation import sine_by_sine, sine_sweep
-from flexbot_control.feedforward import gravity_feedforward, motor_reference, rne_feedforward
+from flexbot_control.feedforward import (deflected_motor_reference, gravity_feedforward,
+                                         load_torques, motor_reference, motor_torque_from_load)
 from flexbot_control.stability import check_gains_stable
 from flexbot_control.trajectory import Trajectory, from_dense
 
@@ -65,10 +75,12 @@ class ServoCore:
     arm."""
 
     def __init__(self, params, model, dt, gains=TABLE_3_1_INITIAL, w1=1.0, w2=0.3,
-                 abort_error=0.2, abort_saturation_time=0.25, start_tolerance=0.02):
+                 abort_error=0.2, abort_saturation_time=0.25, start_tolerance=0.02,
+                 deflection_compensation=False):
         self.params = params
         self.model = model
-        self.data = model.createData()
+        self.data = model.createData()            # the loop's (hold feedforward)
+        self._prep_data = model.createData()       # the prepare steps' (supervisor thread)
         self.dt = float(dt)
         self._dt_ns = int(round(self.dt * 1e9))
         self.N = np.asarray(params.gear_ratio, dtype=float)
@@ -77,6 +89,8 @@ class ServoCore:
         self.abort_error = float(abort_error)
         self.abort_sat_samples = max(1, int(round(abort_saturation_time / self.dt)))
         self.start_tolerance = float(start_tolerance)
+        # F1 = N (q + tau_l / k_nominal) instead of N q for the tasks loaded from now on
+        self.deflection_compensation = bool(deflection_compensation)
         kp, kv, ki = validate_gains(gains['kp'], gains['kv'], gains['ki'])
         self.cascade = PPICascade(kp, kv, ki, self.dt, self.torque_limit)
         self.controller = self.cascade
@@ -134,24 +148,55 @@ class ServoCore:
         (:func:`~flexbot_control.stability.check_gains_stable`, ZOH without extra delay as in
         lockstep, backward-difference encoder velocity); ``force=True`` skips that check.  In
         DOB mode C_t is refused only when the controller C_ue* of eq. 4.3 itself has unstable
-        poles (the framework's point is that C_t need not stabilise the plant alone)."""
+        poles (the framework's point is that C_t need not stabilise the plant alone).
+        :meth:`prepare_gains` then :meth:`install_gains`."""
+        self.install_gains(self.prepare_gains(kp, kv, ki, force))
+
+    def _check_gains_settable(self):
         if self.state == 'running':
             raise ValueError('an iteration is running: gains change only between iterations')
         if self.state == 'armed' and self._saved_gains is not None:
             raise ValueError(f'{self._run_task.name} is armed with its own (Table 2.1) gains: set '
                              'gains after it')
+
+    def prepare_gains(self, kp, kv, ki, force=False):
+        """The prepare step of :meth:`set_gains`: validation, the stability check (unless
+        ``force``) or, in DOB mode, the discretised realisation of eq. 4.3 with the new C_t.
+        Changes nothing; returns an opaque dict for :meth:`install_gains`."""
+        self._check_gains_settable()
         kp, kv, ki = validate_gains(kp, kv, ki)
-        if self.mode == 'dob':
-            self.controller.set_gains(kp, kv, ki)          # validates C_ue*; atomic
-            self.dob_tuned = {'kp': kp, 'kv': kv, 'ki': ki}
-            return
+        gains = {'kp': kp, 'kv': kv, 'ki': ki}
+        if self.mode == 'dob':       # validates C_ue* (unstable poles refused)
+            return {'mode': 'dob', 'gains': gains,
+                    'controller': self._make_dob(self.gains(), gains, self.dob_omega)}
         if not force:
-            ok, reasons = check_gains_stable(self.params, self.model, kp, kv, ki,
-                                             self.stability_postures(), self.dt)
-            if not ok:
-                raise ValueError('gains refused, the sampled two-mass loop would not be '
-                                 'asymptotically stable: ' + '; '.join(reasons))
-        self.cascade.set_gains(kp, kv, ki)
+            self.check_gains(kp, kv, ki)
+        return {'mode': self.mode, 'gains': gains}
+
+    def install_gains(self, prepared):
+        """The install step of :meth:`set_gains` (reference swaps and six-element copies);
+        ValueError when an iteration started or the mode changed since the prepare step."""
+        self._check_gains_settable()
+        if prepared['mode'] != self.mode:
+            raise ValueError(f'the mode changed to {self.mode} while the gains were prepared '
+                             f'for {prepared["mode"]}: set them again')
+        g = prepared['gains']
+        if self.mode == 'dob':
+            self.controller = prepared['controller']
+            self.dob_tuned = g
+            return
+        self.cascade.set_gains(g['kp'], g['kv'], g['ki'])
+
+    def check_gains(self, kp, kv, ki, postures=None):
+        """ValueError unless every joint's sampled two-mass loop is asymptotically stable at
+        ``postures`` (default :meth:`stability_postures`) under these gains. Reads only the
+        model: safe beside the loop."""
+        kp, kv, ki = validate_gains(kp, kv, ki)
+        q = self.stability_postures() if postures is None else postures
+        ok, reasons = check_gains_stable(self.params, self.model, kp, kv, ki, q, self.dt)
+        if not ok:
+            raise ValueError('gains refused, the sampled two-mass loop would not be '
+                             'asymptotically stable: ' + '; '.join(reasons))
 
     def _make_dob(self, c, ct, omega):
         return DOBController((c['kp'], c['kv'], c['ki']), (ct['kp'], ct['kv'], ct['ki']),
@@ -159,31 +204,54 @@ class ServoCore:
 
     def set_mode(self, mode, excitation=None, tuned_gains=None, q_bandwidth=0.0):
         """'pid', 'dob' (C_t = tuned_gains or C, Q of eq. 4.11 with q_bandwidth Hz) or
-        'identification' (excitation: dict of flexbot_control.excitation parameters)."""
+        'identification' (excitation: dict of flexbot_control.excitation parameters):
+        :meth:`prepare_mode` then :meth:`apply_mode`."""
+        self.apply_mode(self.prepare_mode(mode, excitation, tuned_gains, q_bandwidth))
+
+    def _check_reconfigurable(self, what):
         if self.state == 'running':
-            raise ValueError('an iteration is running: the mode changes only between iterations')
+            raise ValueError(f'an iteration is running: the {what} changes only between '
+                             'iterations')
+        if self.state == 'armed':
+            raise ValueError(f'{self._run_task.name} is armed: abort it before changing the '
+                             f'{what}')
+
+    def prepare_mode(self, mode, excitation=None, tuned_gains=None, q_bandwidth=0.0):
+        """The prepare step of :meth:`set_mode`: validates and builds what the mode needs (the
+        DOB realisation, the identification experiment) without changing anything; ValueError
+        with the reason. Returns an opaque dict for :meth:`apply_mode`."""
         if mode not in ('pid', 'dob', 'identification'):
             raise ValueError(f"unknown mode {mode!r}; valid: pid, dob, identification")
-        if self.state == 'armed':
-            raise ValueError(f'{self._run_task.name} is armed: abort it before changing the mode')
-        leaving_identification = (self.mode == 'identification' and mode != 'identification')
-        if mode == 'pid':
-            self.controller = self.cascade
-        elif mode == 'dob':
+        self._check_reconfigurable('mode')
+        prepared = {'mode': mode, 'controller': self.cascade}
+        if mode == 'dob':
             bw = float(q_bandwidth) if q_bandwidth else 20.0
             if not np.isfinite(bw) or bw <= 0:
                 raise ValueError(f'q_bandwidth must be positive, got {q_bandwidth}')
             ct = tuned_gains or self.gains()
-            ctrl = self._make_dob(self.gains(), ct, 2 * np.pi * bw)
-            self.controller, self.dob_omega = ctrl, 2 * np.pi * bw
-            self.dob_tuned = {k: np.array(v, float) for k, v in ct.items()}
+            prepared['controller'] = self._make_dob(self.gains(), ct, 2 * np.pi * bw)
+            prepared['dob_omega'] = 2 * np.pi * bw
+            prepared['dob_tuned'] = {k: np.array(v, float) for k, v in ct.items()}
         elif mode == 'identification':
             if not excitation:
                 raise ValueError('identification mode needs an excitation')
-            task = self._identification_task(excitation)
-            self.controller = self.cascade
-            self.excitation_spec = excitation
-            self.task = task
+            prepared['task'] = self._identification_task(excitation)
+            prepared['excitation'] = excitation
+        return prepared
+
+    def apply_mode(self, prepared):
+        """The install step of :meth:`set_mode`: swaps in what :meth:`prepare_mode` built
+        (references only); ValueError when an iteration started meanwhile."""
+        self._check_reconfigurable('mode')
+        mode = prepared['mode']
+        leaving_identification = (self.mode == 'identification' and mode != 'identification')
+        self.controller = prepared['controller']
+        if mode == 'dob':
+            self.dob_omega = prepared['dob_omega']
+            self.dob_tuned = prepared['dob_tuned']
+        elif mode == 'identification':
+            self.excitation_spec = prepared['excitation']
+            self.task = prepared['task']
         if leaving_identification:
             self.task = None        # the experiment is no task for the other modes
         self.mode = mode
@@ -192,30 +260,50 @@ class ServoCore:
 
     # ------------------------------------------------------------------ tasks
     def load_trajectory(self, traj: Trajectory, name='trajectory'):
-        """Validate a load-side trajectory and precompute F1 and the RNE feedforward (F2)."""
-        if self.state == 'running':
-            raise ValueError('an iteration is running: the trajectory changes only between '
-                             'iterations')
-        if self.state == 'armed':
-            raise ValueError(f'{self._run_task.name} is armed: abort it before loading another '
-                             'task')
+        """Validate a load-side trajectory, precompute F1 and the RNE feedforward (F2) and make
+        it the task: :meth:`prepare_trajectory` then :meth:`install_task`."""
+        return self.install_task(self.prepare_trajectory(traj, name))
+
+    def _check_task_loadable(self):
+        self._check_reconfigurable('trajectory')
         if self.mode == 'identification':
             raise ValueError("identification mode runs its own experiment; set_mode('pid') "
                              'first to load a task')
+
+    def install_task(self, task):
+        """The install step: make a :class:`LoadedTask` from :meth:`prepare_trajectory` the
+        task (a reference swap); ValueError when an iteration is armed or running."""
+        if not isinstance(task, LoadedTask):
+            raise ValueError(f'task must be a LoadedTask, got {type(task).__name__}')
+        self._check_task_loadable()
+        self.task = task
+        return task
+
+    def prepare_trajectory(self, traj: Trajectory, name='trajectory'):
+        """The prepare step of :meth:`load_trajectory`: the motor reference F1 = N q and the
+        RNE feedforward of the whole trajectory, as a :class:`LoadedTask`; changes nothing."""
+        self._check_task_loadable()
         if not isinstance(traj, Trajectory):
             raise ValueError(f'traj must be a flexbot_control.trajectory.Trajectory, got '
                              f'{type(traj).__name__}')
-        theta_ref, dtheta_ref = motor_reference(traj.q, traj.dq, self.N)
-        u_ff = rne_feedforward(self.model, traj.q, traj.dq, traj.ddq, self.N,
-                               self.params.motor_inertia, self.params.motor_damping,
-                               data=self.data)
+        tau_l = load_torques(self.model, traj.q, traj.dq, traj.ddq, data=self._prep_data)
+        if self.deflection_compensation:
+            theta_ref, dtheta_ref = deflected_motor_reference(
+                traj.q, traj.dq, tau_l, self.dt, self.N, self.params.joint_stiffness)
+            # the motor follows theta_ref: its inertia and damping act on that motion
+            dq_m = dtheta_ref / self.N
+            ddq_m = np.gradient(dq_m, self.dt, axis=0) if len(dq_m) > 1 else traj.ddq
+        else:
+            theta_ref, dtheta_ref = motor_reference(traj.q, traj.dq, self.N)
+            dq_m, ddq_m = traj.dq, traj.ddq
+        u_ff = motor_torque_from_load(tau_l, dq_m, ddq_m, self.N, self.params.motor_inertia,
+                                      self.params.motor_damping)
         # mean over the hold interval [t_k, t_k+1] (trapezoidal rule): see the module docstring
         u_ff[:-1] += u_ff[1:]
         u_ff[:-1] *= 0.5
-        self.task = LoadedTask(name, traj, np.ascontiguousarray(theta_ref),
-                               np.ascontiguousarray(dtheta_ref), np.ascontiguousarray(u_ff),
-                               np.zeros_like(u_ff))
-        return self.task
+        return LoadedTask(name, traj, np.ascontiguousarray(theta_ref),
+                          np.ascontiguousarray(dtheta_ref), np.ascontiguousarray(u_ff),
+                          np.zeros_like(u_ff))
 
     def _identification_task(self, spec):
         joint = spec.get('joint')
@@ -249,7 +337,8 @@ class ServoCore:
         q = np.tile(q0, (T, 1))
         traj = from_dense(q, self.dt)
         theta_ref, dtheta_ref = motor_reference(traj.q, traj.dq, self.N)
-        u_ff = np.tile(gravity_feedforward(self.model, q0, self.N, data=self.data), (T, 1))
+        u_ff = np.tile(gravity_feedforward(self.model, q0, self.N, data=self._prep_data),
+                       (T, 1))
         excitation = np.zeros((T, 6))
         excitation[:, j] = ex.u
         gains = identification_gains(j)
@@ -258,9 +347,11 @@ class ServoCore:
                           meta={'excitation': ex, 'joint': joint})
 
     def start_posture(self):
+        """Where the motor holds the task's start, in load-side units: theta_ref[0] / N (the
+        start posture itself with F1 = N q; offset by tau_l/k with deflection compensation)."""
         if self.task is None:
             raise ValueError('no task loaded: call set_trajectory (or set_mode identification)')
-        return self.task.traj.q[0].copy()
+        return self.task.theta_ref[0] / self.N
 
     # ------------------------------------------------------------------ iterations
     def arm(self, wait_for_stamp=False):
