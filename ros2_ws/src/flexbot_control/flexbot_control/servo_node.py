@@ -25,7 +25,6 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
@@ -35,8 +34,9 @@ from flexbot_control.tasks import make_task
 from flexbot_control.trajectory import from_dense, from_joint_trajectory_msg
 from flexbot_description.model import build_model
 from flexbot_description.params import load_robot_params
-from flexbot_runtime.cdr import CdrTemplate, raw_publisher
+from flexbot_runtime.codecs import CodecError, JointStateCodec, MotorCommandCodec
 from flexbot_runtime.qos import ENCODER_QOS, STREAM_QOS
+from flexbot_runtime.sample_publisher import SamplePublisher
 from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
                                   quiet_at_shutdown, spin_until_shutdown)
 
@@ -109,17 +109,16 @@ class ServoLoop(Node):
         self.last_sample_wall = -1e9
         self._theta = np.zeros(6)
         self._dtheta = np.zeros(6)
-        names = list(JOINT_NAMES)
-        zeros = [0.0] * 6
-        self.t_enc = CdrTemplate(JointState(name=names, position=zeros, velocity=zeros,
-                                            effort=zeros))
-        self._enc_fixed = (self.t_enc.offset('name#count'), self.t_enc.offset('position#count'))
-        self.t_cmd = CdrTemplate(MotorCommand(name=names, torque=zeros))
-        self.p_cmd = self.create_publisher(MotorCommand, '/flexbot/motor/command', STREAM_QOS)
-        # topic -> publish(bytes), looked up per sample (a test or a tool may wrap it)
-        self.raw_publish = {self.p_cmd.topic_name: raw_publisher(self.p_cmd)}
-        self._v_torque = self.t_cmd.doubles_view('torque', 6)
-        self._stamp_cmd = self.t_cmd.stamp_packer()
+        self.undecodable = 0             # samples that were no JointState of these joints
+        # the per-sample messages (flexbot_runtime.codecs): the samples decoded straight into
+        # the arrays above, the command encoded in place and sent through the rcl handle
+        # (flexbot_runtime.sample_publisher; the stack's recorder taps it)
+        self.c_cmd = MotorCommandCodec(JOINT_NAMES)
+        samples = JointStateCodec(JOINT_NAMES)
+        self._decode_encoders = samples.decoder(position=self._theta, velocity=self._dtheta)
+        self._decode_load = samples.decoder(position=self._q_load, velocity=self._dq_load)
+        self.p_cmd = SamplePublisher(self, MotorCommand, '/flexbot/motor/command', STREAM_QOS)
+        self.sample_publishers = (self.p_cmd,)
         if subscribe_samples:
             self.create_subscription(JointState, '/flexbot/load/joint_states', self.on_load,
                                      STREAM_QOS, raw=True)
@@ -134,29 +133,21 @@ class ServoLoop(Node):
                                + ('from /flexbot/motor/encoders' if subscribe_samples else
                                   'handed over in process'))
 
-    def _decode_joint_state(self, data, pos, vel):
-        """Stamp and positions/velocities of a raw JointState in joint_1..6 order."""
-        t = self.t_enc
-        if t.matches(data, self._enc_fixed):
-            pos[:] = t.read_doubles(data, 'position', 6)
-            vel[:] = t.read_doubles(data, 'velocity', 6)
-            return t.read_stamp(data)
-        msg = deserialize_message(data, JointState)
-        names = list(msg.name)
-        if sorted(names) != sorted(JOINT_NAMES) or len(msg.position) != 6 \
-                or len(msg.velocity) != 6:
-            return None
-        order = [names.index(n) for n in JOINT_NAMES]
-        pos[:] = np.asarray(msg.position)[order]
-        vel[:] = np.asarray(msg.velocity)[order]
-        return msg.header.stamp.sec, msg.header.stamp.nanosec
+    def _undecodable(self, topic, exc):
+        self.undecodable += 1
+        self.get_logger().warn(f'{topic}: sample ignored, {exc} ({self.undecodable} so far)',
+                               throttle_duration_sec=5.0)
 
     @quiet_at_shutdown
     def on_load(self, data):
         """Ground truth of a sample: published after its encoders (the servo answers first),
         recorded by its stamp."""
-        stamp = self._decode_joint_state(data, self._q_load, self._dq_load)
-        if stamp is None or not math.isfinite(np.add.reduce(self._q_load)):
+        try:
+            stamp = self._decode_load(data)          # into _q_load, _dq_load
+        except CodecError as exc:
+            self._undecodable('ground truth', exc)
+            return
+        if not math.isfinite(np.add.reduce(self._q_load)):
             return
         self.last_load_wall = time.monotonic()
         with self.lock:
@@ -172,13 +163,16 @@ class ServoLoop(Node):
 
     @quiet_at_shutdown
     def on_encoders(self, data):
-        stamp = self._decode_joint_state(data, self._theta, self._dtheta)
-        if stamp is not None:
-            self.last_stamp_ns = stamp[0] * 1_000_000_000 + stamp[1]
-            self.last_sample_wall = time.monotonic()
+        try:
+            stamp = self._decode_encoders(data)      # into _theta, _dtheta
+        except CodecError as exc:
+            # not a sample of this robot: no answer (the sim times out, brakes)
+            self._undecodable('encoders', exc)
+            return
+        self.last_stamp_ns = stamp[0] * 1_000_000_000 + stamp[1]
+        self.last_sample_wall = time.monotonic()
         # a NaN or inf anywhere makes the sums non-finite: one check, no temporaries
-        if stamp is None or not math.isfinite(np.add.reduce(self._theta)
-                                              + np.add.reduce(self._dtheta)):
+        if not math.isfinite(np.add.reduce(self._theta) + np.add.reduce(self._dtheta)):
             return        # not a sample of this robot: no answer (the sim times out, brakes)
         # the ground truth of this sample comes after it (on_load records it by its stamp)
         self._update(stamp[0], stamp[1], self._theta, self._dtheta, None)
@@ -195,10 +189,7 @@ class ServoLoop(Node):
             was_running = self.core.state in ('armed', 'running')
             u = self.core.update(theta, dtheta, q_load, self.last_stamp_ns)
             done = was_running and self.core.state == 'idle'
-        t = self.t_cmd
-        self._stamp_cmd(sec, nanosec)
-        np.copyto(self._v_torque, u)
-        self.raw_publish['/flexbot/motor/command'](t.tobytes())
+        self.p_cmd.publish(self.c_cmd.encode(sec, nanosec, u))
         self.samples += 1
         self.last_theta = theta
         if done:

@@ -63,23 +63,20 @@ def build_stack(context=None, with_recorder=True, record=None, coupling='direct'
 
 
 def tap_per_sample_topics(recorder, nodes):
-    """Record the per-sample topics of `nodes` (their ``raw_publish``) through in-process
-    taps of `recorder` (Recorder.record_in_process): each message is published and written to
-    the file in the same call, with no subscription and executor callback per message. Only
-    with the direct coupling, where sim and servo share the recorder's process."""
+    """Record the per-sample topics of `nodes` (their ``sample_publishers``,
+    flexbot_runtime.sample_publisher.SamplePublisher) through in-process taps of `recorder`
+    (Recorder.record_in_process): each message is published and written to the file in the
+    same call, with no subscription and executor callback per message. Only with the direct
+    coupling, where sim and servo share the recorder's process. Returns the resolved names of
+    the topics tapped (those the recorder's include/exclude keep)."""
+    tapped = []
     for node in nodes:
-        pubs = {p.topic_name: p for p in node.publishers}
-        for topic, publish in list(node.raw_publish.items()):
-            tap = recorder.record_in_process(pubs[topic])
+        for sp in node.sample_publishers:
+            tap = recorder.record_in_process(sp.publisher)
             if tap is not None:
-                node.raw_publish[topic] = _tee(publish, tap)
-
-
-def _tee(publish, record):
-    def publish_and_record(data):
-        publish(data)
-        record(data)
-    return publish_and_record
+                sp.add_tap(tap)
+                tapped.append(sp.topic_name)
+    return tapped
 
 
 def main(args=None):

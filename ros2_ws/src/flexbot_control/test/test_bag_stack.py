@@ -68,13 +68,10 @@ def test_stack_iteration_recorded_completely(tmp_path, monkeypatch, how):
                 published[_topic].append(msg)
                 return _orig(msg)
             pub.publish = counting
-        # the per-sample topics go out through publish_raw directly (SimNode/ServoLoop
-        # raw_publish): count those where they are sent
-        for topic, fn in list(getattr(node, 'raw_publish', {}).items()):
-            def counting_raw(data, _orig=fn, _topic=topic):
-                published[_topic].append(data)
-                return _orig(data)
-            node.raw_publish[topic] = counting_raw
+        # the per-sample topics go out as bytes through their SamplePublishers (not
+        # Publisher.publish): count them with a tap, the API the recorder's taps use too
+        for sp in getattr(node, 'sample_publishers', ()):
+            sp.add_tap(published[sp.topic_name].append)
     rec = Recorder(context=ctx, parameter_overrides=[
         Parameter('output', value=str(out)), Parameter('discovery_period', value=0.05),
         Parameter('exclude', value=['^/rosout$', '^/parameter_events$'])])

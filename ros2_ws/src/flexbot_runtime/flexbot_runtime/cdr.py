@@ -6,9 +6,11 @@ each; the messages of this loop have a fixed shape (six joint names, fixed frame
 serialized bytes differ from sample to sample only in numbers at fixed offsets. A template
 serializes a message once (XCDR1 little endian, the encoding rmw_fastrtps puts on the wire and
 rosbag2 stores) and records the byte offset of every numeric field; per sample only those bytes
-are rewritten (`pack_*`) and the bytes handed to `Publisher.publish` (rclpy publishes `bytes`
-as a serialized message). Incoming messages of the same layout are read at the same offsets
+are rewritten (`pack_*`) and the bytes handed to a publisher (rclpy publishes `bytes` as a
+serialized message). Incoming messages of the same layout are read at the same offsets
 (`matches` says whether a buffer has the template's layout; otherwise decode it generically).
+The per-sample messages have named codecs on top of these templates (flexbot_runtime.codecs);
+publishing through the rcl handle lives in flexbot_runtime.rclpy_private.
 
 The encoder walks the rosidl type description of the message class (SLOT_TYPES), so it covers
 any message made of basic types, strings, nested messages, arrays and sequences.
@@ -173,10 +175,3 @@ class CdrTemplate:
         off = self.offsets[path]
         return struct.unpack_from(f'<{count}d', data, off)
 
-
-def raw_publisher(publisher):
-    """``publish(data: bytes)`` of an rclpy Publisher that skips its per-call Python wrapper
-    (the message-type check and the handle's context manager: about 2 us of the 5 us a raw
-    publish costs here) and calls the rcl publisher's publish_raw directly. For the per-sample
-    loops only, whose publishers live as long as their node."""
-    return publisher.handle.publish_raw

@@ -30,7 +30,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
@@ -38,8 +37,10 @@ from std_srvs.srv import SetBool
 
 from flexbot_description.joints import JOINT_NAMES
 from flexbot_description.model import robot_description
-from flexbot_runtime.cdr import CdrTemplate, raw_publisher
+from flexbot_runtime.codecs import (ClockCodec, ImuCodec, JointStateCodec, MotorCommandCodec,
+                                    PoseStampedCodec)
 from flexbot_runtime.qos import STREAM_QOS
+from flexbot_runtime.sample_publisher import SamplePublisher
 from flexbot_sim.dynamics import FlexibleJointRobot
 from flexbot_sim.sensors import MotorEncoders, ToolImu
 from flexbot_sim.truth import load_truth_params
@@ -141,55 +142,33 @@ class SimNode(Node):
         self._controller = None          # in-process controller (attach_controller)
         self._enc_pos = self._enc_vel = None
 
-        # --- message templates (fixed layout CDR: see flexbot_runtime.cdr)
+        # --- the per-sample messages: codecs writing the wire bytes in place
+        # (flexbot_runtime.codecs); the IMU's covariance is the white-noise variance per sample
+        # of the IMU model (ADIS16400 figures of the parameter file), diagonal as sensor_msgs/Imu
+        # asks for; no orientation estimate
         names = list(JOINT_NAMES)
-        zeros = [0.0] * 6
-        self.t_enc = CdrTemplate(JointState(name=names, position=zeros, velocity=zeros,
-                                            effort=zeros))
-        self.t_load = CdrTemplate(JointState(name=names, position=zeros, velocity=zeros,
-                                             effort=zeros))
-        imu = Imu()
-        imu.header.frame_id = 'tool0'
-        imu.angular_velocity_covariance = [0.0] * 9
-        imu.linear_acceleration_covariance = [0.0] * 9
-        imu.orientation_covariance = [-1.0] + [0.0] * 8   # no orientation estimate
-        self._fill_imu_covariance(imu, self.imu.gyro_sigma ** 2, self.imu.accel_sigma ** 2)
-        self.t_imu = CdrTemplate(imu)
-        pose = PoseStamped()
-        pose.header.frame_id = 'base_link'
-        self.t_pose = CdrTemplate(pose)
-        self.t_clock = CdrTemplate(Clock())
-        self.t_cmd = CdrTemplate(MotorCommand(name=names, torque=zeros))
-        # bytes of a command that must equal the template for the fast decode path: the names
-        # (from the end of the frame_id string to the start of the torque data)
-        self._cmd_names = (self.t_cmd.offset('name#count'), self.t_cmd.offset('torque#count'))
+        self.c_enc = JointStateCodec(names)
+        self.c_load = JointStateCodec(names)
+        self.c_imu = ImuCodec(
+            'tool0', angular_velocity_covariance=np.diag([self.imu.gyro_sigma ** 2] * 3).ravel(),
+            linear_acceleration_covariance=np.diag([self.imu.accel_sigma ** 2] * 3).ravel())
+        self.c_pose = PoseStampedCodec('base_link')
+        self.c_clock = ClockCodec()
+        self.c_cmd = MotorCommandCodec(names)
+        self._decode_cmd = self.c_cmd.decoder(self._cmd_buf)     # into _cmd_buf
 
         # --- ROS interfaces
-        self.p_enc = self.create_publisher(JointState, '/flexbot/motor/encoders', STREAM_QOS)
-        self.p_imu = self.create_publisher(Imu, '/flexbot/imu', STREAM_QOS)
-        self.p_load = self.create_publisher(JointState, '/flexbot/load/joint_states', STREAM_QOS)
-        self.p_pose = self.create_publisher(PoseStamped, '/flexbot/load/tool_pose', STREAM_QOS)
-        self.p_clock = self.create_publisher(Clock, '/clock', STREAM_QOS)
+        # the per-sample topics: bytes through the rcl handle, in-process taps by add_tap
+        # (flexbot_runtime.sample_publisher; the stack's recorder taps them)
+        self.p_enc = SamplePublisher(self, JointState, '/flexbot/motor/encoders', STREAM_QOS)
+        self.p_imu = SamplePublisher(self, Imu, '/flexbot/imu', STREAM_QOS)
+        self.p_load = SamplePublisher(self, JointState, '/flexbot/load/joint_states', STREAM_QOS)
+        self.p_pose = SamplePublisher(self, PoseStamped, '/flexbot/load/tool_pose', STREAM_QOS)
+        self.p_clock = SamplePublisher(self, Clock, '/clock', STREAM_QOS)
+        self.sample_publishers = (self.p_enc, self.p_imu, self.p_load, self.p_pose,
+                                  self.p_clock)
         self.p_status = self.create_publisher(SimStatus, '/flexbot/sim/status', 10)
-        # the per-sample fast path: views into the templates, publish_raw without rclpy's
-        # per-call wrapper (flexbot_runtime.cdr.raw_publisher)
-        te, tl, ti, tp = self.t_enc, self.t_load, self.t_imu, self.t_pose
-        self._v_enc = (te.doubles_view('position', 6), te.doubles_view('velocity', 6),
-                       te.doubles_view('effort', 6))
-        self._v_load = (tl.doubles_view('position', 6), tl.doubles_view('velocity', 6),
-                        tl.doubles_view('effort', 6))
-        self._v_imu = (ti.doubles_view('angular_velocity.x', 3),
-                       ti.doubles_view('linear_acceleration.x', 3))
-        self._v_pose = (tp.doubles_view('pose.position.x', 3),
-                        tp.doubles_view('pose.orientation.x', 4))
-        self._stamp_enc, self._stamp_load, self._stamp_imu, self._stamp_pose = (
-            t.stamp_packer() for t in (te, tl, ti, tp))
-        self._stamp_clock = self.t_clock.stamp_packer('clock')
         self._stamp = (0, 0)              # stamp of the last published sample
-        # topic -> publish(bytes) of the per-sample topics (looked up per sample: a test or a
-        # tool may wrap them)
-        self.raw_publish = {pub.topic_name: raw_publisher(pub) for pub in (
-            self.p_enc, self.p_imu, self.p_load, self.p_pose, self.p_clock)}
         self.p_desc = self.create_publisher(String, '/robot_description', LATCHED_QOS)
         self.p_desc.publish(String(data=robot_description()))
         self.s_cmd = self.create_subscription(MotorCommand, '/flexbot/motor/command',
@@ -231,15 +210,6 @@ class SimNode(Node):
             raise ValueError('posture outside the joint limits: ' + ', '.join(bad))
         return q
 
-    @staticmethod
-    def _fill_imu_covariance(imu, gyro_var, acc_var):
-        # white-noise variance per sample of the IMU model (ADIS16400 figures of the parameter
-        # file); diagonal covariance as sensor_msgs/Imu asks for
-        imu.angular_velocity_covariance = [gyro_var, 0.0, 0.0, 0.0, gyro_var, 0.0, 0.0, 0.0,
-                                           gyro_var]
-        imu.linear_acceleration_covariance = [acc_var, 0.0, 0.0, 0.0, acc_var, 0.0, 0.0, 0.0,
-                                              acc_var]
-
     # ------------------------------------------------------------------ the sample loop
     def stamp_of(self, k):
         ns = k * self.dt_ns
@@ -253,44 +223,25 @@ class SimNode(Node):
         answers on the other core (the servo records the ground truth by its stamp)."""
         self._stamp = sec, nsec = self.stamp_of(self.k)
         r = self.robot
-        raw = self.raw_publish
         pos, vel = self.encoders.read(r.theta, self.dt)
         self._enc_pos, self._enc_vel = pos, vel
-        t = self.t_enc
-        self._stamp_enc(sec, nsec)
-        v = self._v_enc
-        np.copyto(v[0], pos)
-        np.copyto(v[1], vel)
-        np.copyto(v[2], r.tau_applied)
-        raw['/flexbot/motor/encoders'](t.tobytes())
+        self.p_enc.publish(self.c_enc.encode(sec, nsec, pos, vel, r.tau_applied))
         self.last_sample_wall = time.monotonic()
         self.awaiting = True
         if self.pub_truth:
-            t = self.t_load
-            self._stamp_load(sec, nsec)
-            v = self._v_load
-            np.copyto(v[0], r.q)
-            np.copyto(v[1], r.dq)
-            np.multiply(r.tau_applied, r.params.gear_ratio, out=v[2])
-            raw['/flexbot/load/joint_states'](t.tobytes())
+            c = self.c_load
+            np.multiply(r.tau_applied, r.params.gear_ratio, out=c.effort)   # load side
+            self.p_load.publish(c.encode(sec, nsec, r.q, r.dq))
         if self.pub_imu or self.pub_truth:
             gyro, acc = self.imu.read(r.q, r.dq, r.ddq)
         if self.pub_imu:
-            t = self.t_imu
-            self._stamp_imu(sec, nsec)
-            np.copyto(self._v_imu[0], gyro)
-            np.copyto(self._v_imu[1], acc)
-            raw['/flexbot/imu'](t.tobytes())
+            self.p_imu.publish(self.c_imu.encode(sec, nsec, gyro, acc))
         if self.pub_truth:
             placement = self.imu.data.oMf[self.imu.fid]   # tool0 from the IMU's kinematics
-            t = self.t_pose
-            self._stamp_pose(sec, nsec)
-            np.copyto(self._v_pose[0], placement.translation)
-            np.copyto(self._v_pose[1], _quat_xyzw(placement.rotation))
-            raw['/flexbot/load/tool_pose'](t.tobytes())
+            self.p_pose.publish(self.c_pose.encode(sec, nsec, placement.translation,
+                                                   _quat_xyzw(placement.rotation)))
         if self.pub_clock:
-            self._stamp_clock(sec, nsec)
-            raw['/clock'](self.t_clock.tobytes())
+            self.p_clock.publish(self.c_clock.encode(sec, nsec))
 
     def advance(self):
         """Step the physics one sample with the applied command, then publish the new sample."""
@@ -361,32 +312,10 @@ class SimNode(Node):
                 return
 
     def decode_command(self, data):
-        """(sec, nanosec, torques) of a raw MotorCommand, or raise ValueError with the reason."""
-        t = self.t_cmd
-        if t.matches(data, self._cmd_names):
-            sec, nsec = t.read_stamp(data)
-            self._cmd_buf[:] = t.read_doubles(data, 'torque', 6)
-            names_ok = True
-        else:
-            try:
-                msg = deserialize_message(data, MotorCommand)
-            except Exception as exc:  # noqa: BLE001 - malformed bytes
-                raise ValueError(f'undecodable command ({exc})') from None
-            sec, nsec = msg.header.stamp.sec, msg.header.stamp.nanosec
-            torque = np.asarray(msg.torque, dtype=float)
-            if torque.shape != (6,):
-                raise ValueError(f'command has {torque.size} torques, needs 6')
-            names = list(msg.name)
-            if names and sorted(names) != sorted(JOINT_NAMES):
-                unknown = sorted(set(names) - set(JOINT_NAMES))
-                raise ValueError(f'command names {names} are not joint_1..joint_6'
-                                 + (f' (unknown: {unknown})' if unknown else ''))
-            if names:
-                order = [names.index(n) for n in JOINT_NAMES]
-                torque = torque[order]
-            self._cmd_buf[:] = torque
-            names_ok = True
-        if not names_ok or not math.isfinite(np.add.reduce(self._cmd_buf)):   # NaN/inf propagate
+        """(sec, nanosec, torques) of a raw MotorCommand (torques in joint_1..6 order, an array
+        the next command overwrites), or raise ValueError with the reason (CodecError is one)."""
+        sec, nsec = self._decode_cmd(data)             # into self._cmd_buf
+        if not math.isfinite(np.add.reduce(self._cmd_buf)):      # NaN/inf propagate
             raise ValueError('command has non-finite torques')
         return sec, nsec, self._cmd_buf
 
