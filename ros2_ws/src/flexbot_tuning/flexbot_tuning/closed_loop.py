@@ -39,7 +39,8 @@ equations are the complex division G_cl / (1 - G_cl C) itself: no quadrant is ev
 :func:`open_loop_real_imag` writes those two real equations out, as eqs 2.14-2.20 do.
 
 A cross-check that needs no controller model: with the applied torque u recorded too, the
-two-stage (joint input-output) estimate P = (theta_m/u_ref) / (u/u_ref) (:func:`open_loop_indirect`).
+two-stage (joint input-output) estimate P = (theta_m/u_ref) / (u/u_ref)
+(:func:`open_loop_indirect`).
 
 No rclpy here.
 """
@@ -154,7 +155,8 @@ def open_loop_real_imag(alpha, beta, sigma, gamma):
     split into real and imaginary parts is the 2 x 2 real system
 
         [p  -q] [x]   [alpha]
-        [q   p] [y] = [beta ],   p = 1 - (alpha sigma - beta gamma), q = -(alpha gamma + beta sigma),
+        [q   p] [y] = [beta ],   p = 1 - (alpha sigma - beta gamma),
+                                  q = -(alpha gamma + beta sigma),
 
     solved here (Cramer's rule, vectorised).  Returns (x, y).  The result equals the complex
     division of :func:`open_loop`; alpha and beta must come with their signs (see the module

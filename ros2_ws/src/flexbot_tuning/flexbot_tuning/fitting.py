@@ -1,5 +1,5 @@
-"""Model fits to a measured open-loop FRF u -> dtheta_m (continuous time: see frf.sampled_to_continuous
-and closed_loop.open_loop for how the record becomes one).
+"""Model fits to a measured open-loop FRF u -> dtheta_m (continuous time: see
+frf.sampled_to_continuous and closed_loop.open_loop for how the record becomes one).
 
 * :func:`fit_two_mass`: the two-mass model of eq 2.7 for J1-J3,
       dtheta_m/u = (J_l s^2 + d_j s + k_j) / (J_m J_l s^3 + J_d s^2 + J_k s + k_j d_m),
@@ -359,14 +359,20 @@ def _reflect(den):
 
 
 def fit_rational(f, H, order: int = 5, num_order: int | None = None, band=RATIONAL_BAND,
-                 weights=None, iterations: int = 50) -> RationalFit:
+                 weights=None, iterations: int = 50, stable: bool = True,
+                 minimum_phase: bool = False) -> RationalFit:
     """Fit num(s)/den(s), den monic of degree ``order`` (default 5: the DOB's nominal plant of
     sec 4.4), num of degree ``num_order`` (default order - 1: relative degree one, as u ->
     dtheta_m), to H at f [Hz] within ``band`` (default 1-20 Hz).
 
     Frequencies are scaled by w0 = 2 pi sqrt(f_lo f_hi) for conditioning; a Sanathanan-Koerner
     iteration (right-half-plane poles mirrored after it, so the start is stable) is refined by
-    scipy.optimize.least_squares on the log residual.  Returns a :class:`RationalFit`."""
+    scipy.optimize.least_squares on the log residual.  The refinement is unconstrained and can
+    leave poles (e.g. from poorly excited low frequencies) in the right half plane: with
+    ``stable`` (default) they are mirrored to the left (p -> -conj(p)); with
+    ``minimum_phase`` right-half-plane zeros are mirrored too (the DOB of ch. 4 needs a stable,
+    minimum-phase nominal plant).  Mirroring keeps |H| and changes the phase only, so
+    the residual reported shows what it cost.  Returns a :class:`RationalFit`."""
     for name, v in (('order', order), ('num_order', num_order)):
         if v is None and name == 'num_order':
             continue
@@ -397,6 +403,10 @@ def fit_rational(f, H, order: int = 5, num_order: int | None = None, band=RATION
                                  xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200 * n_par)
     den_s = np.concatenate([[1.0], sol.x[:order]])
     num_s = sol.x[order:]
+    if stable and np.any(np.roots(den_s).real > 0):
+        den_s = _reflect(den_s)
+    if minimum_phase and n_num > 0 and np.any(np.roots(num_s).real > 0):
+        num_s = num_s[0] * _reflect(num_s / num_s[0])
     # unscale: a coefficient of s'^k = (s / w0)^k is divided by w0^k
     den_u = den_s / w0 ** np.arange(order, -1, -1)
     num_u = num_s / w0 ** np.arange(n_num, -1, -1)

@@ -130,7 +130,12 @@ def h1_frf(u, y, dt, nperseg: int | None = None, resolution_hz: float = 0.5,
     number of segments averaged and the standard (RMS complex) error
     std = |H| sqrt((1 - gamma^2) / (n_eff gamma^2)), n_eff the number of segments reduced for
     their overlap (Welch's correlation, see the code).  The coherence itself is estimated, so
-    std is approximate where gamma^2 is low or few segments are averaged."""
+    std is approximate where gamma^2 is low or few segments are averaged.
+
+    Keep the band inside the sweep's (f0, f1): the bins at its ends see its start and stop.
+    A bin with few cycles per segment (f nperseg dt < ~5) is biased by the window's slope
+    wherever a differencing filter acts on the output (the velocity, the cascade C of eq 2.12
+    on theta_m: of order 1 / (2 pi f nperseg dt)); use a finer resolution there."""
     dt = _dt(dt)
     u, y = _signals(u, y)
     if nperseg is None:

@@ -8,7 +8,7 @@ sinusoid about its final value with
 
 Two consecutive overshoots x1, x2 (same sign, one damped period apart) at t1, t2 give
 
-    delta = ln(x1 / x2)                               (eq 5.2: x1/x2 = exp(2 pi zeta / sqrt(1-zeta^2)))
+    delta = ln(x1 / x2)                   (eq 5.2: x1/x2 = exp(2 pi zeta / sqrt(1 - zeta^2)))
     zeta = delta / sqrt((2 pi)^2 + delta^2)           (eq 5.3)
     omega_d = 2 pi / (t2 - t1)                        (eq 5.4)
     k_j = J_l omega_n^2 = J_l omega_d^2 ((2 pi)^2 + delta^2) / (2 pi)^2
@@ -270,7 +270,7 @@ def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 
             if source == 'acceleration':
                 final_value = 0.0
             else:
-                tt, yy, _ = _series(t, y, t_start, t_end)
+                _, yy, _ = _series(t, y, t_start, t_end)
                 final_value = float(np.mean(yy[-max(1, yy.size // 5):]))
         x1, x2, t1, t2 = overshoot_peaks(t, y, float(final_value), t_start, t_end)
         ld = log_decrement(x1, x2, t1, t2)

@@ -153,6 +153,20 @@ def test_fifth_order_fit_with_noise():
     assert fit.stable
 
 
+def test_rational_fit_mirrors_right_half_plane_roots_when_asked():
+    a = 2 * np.pi * 3.0
+    H = (S - a) / (S + 2 * a) / (S - 0.5 * a)          # a zero and a pole in the RHP
+    free = fit_rational(F, H, order=2, num_order=1, stable=False)
+    assert not free.stable
+    assert np.allclose(np.sort(free.tf.poles().real), [-2 * a, 0.5 * a], rtol=1e-8)
+    fit = fit_rational(F, H, order=2, num_order=1, minimum_phase=True)
+    assert fit.stable
+    assert np.allclose(np.sort(fit.tf.poles().real), [-2 * a, -0.5 * a], rtol=1e-6)
+    assert np.allclose(fit.tf.zeros().real, [-a], rtol=1e-6)
+    # mirroring keeps the magnitude: the cost is phase only
+    assert fit.rms_db < 1e-6 and fit.max_deg > 10.0
+
+
 def test_modes_of_a_known_pair():
     wn, z = 2 * np.pi * 12.0, 0.1
     m = modes(control.tf([1.0, 0.0], [1.0, 2 * z * wn, wn ** 2]))
