@@ -11,6 +11,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
@@ -29,7 +30,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
-  <!-- pip: control, mcap, mcap-ros2-support (requirements/python.txt) -->
+  <exec_depend>python-control-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- pip: mcap (no rosdep key; pinned in requirements/python.txt) -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>flexbot_sim</test_depend>

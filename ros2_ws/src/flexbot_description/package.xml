@@ -13,7 +13,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
-  <!-- pip: control (python-control, requirements/python.txt) -->
+  <exec_depend>python-control-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-scipy</test_depend>
   <export>

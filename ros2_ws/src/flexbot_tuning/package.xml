@@ -15,8 +15,11 @@
   <exec_depend>flexbot_description</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python-control-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- tests judge estimates against the simulated truth (DESIGN.md sec 7) -->
+  <test_depend>flexbot_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
