@@ -74,6 +74,10 @@ class ServoLoop(Node):
                                      '(motor error / N) exceeds this [rad]', read_only=True))
         dp('abort_saturation_time', 0.25, _desc('abort as unstable when a torque stays saturated '
                                                 'this long [s]', read_only=True))
+        dp('deflection_compensation', False, _desc(
+            'motor reference F1 = N (q_ref + tau_l,ref / k_nominal) instead of N q_ref (eq 5.7): '
+            'the reducer spring then holds the load on the reference instead of letting it sag '
+            'by tau_l/k; applies to the trajectories loaded after a change'))
         dp('cpu_affinity', [-1], _desc('CPUs to pin this process to (all its threads), e.g. '
                                        '[1]; [-1] or [] = no pinning (see '
                                        'flexbot_runtime.spinning.set_cpu_affinity)', read_only=True))
@@ -97,7 +101,8 @@ class ServoLoop(Node):
         self.core = ServoCore(self.params, self.model, self.dt, gains=gains,
                               w1=gp('w1').value, w2=gp('w2').value,
                               abort_error=gp('abort_error').value,
-                              abort_saturation_time=gp('abort_saturation_time').value)
+                              abort_saturation_time=gp('abort_saturation_time').value,
+                              deflection_compensation=gp('deflection_compensation').value)
         self.lock = threading.Lock()
         self.finished = threading.Event()
         self.samples = 0
@@ -250,11 +255,26 @@ class ServoSupervisor(Node):
         self.create_timer(1.0 / float(self.get_parameter('status_rate').value),
                           self.publish_status, callback_group=g)
         self.busy = threading.Lock()
+        # configuration requests one at a time (their prepare steps run outside the loop's
+        # lock); the longest the supervisor held the loop's lock, for tests and benchmarks
+        self.config_lock = threading.Lock()
+        self.lock_hold_max = 0.0
         self.message = 'ready'
         self.start_posture_name = str(self.get_parameter('task_start_posture').value)
         self.core.params.posture(self.start_posture_name)   # validates the name
 
     # ------------------------------------------------------------------ helpers
+    def _install(self, fn, *args):
+        """Run an install step of the core (a reference swap) under the loop's lock: the only
+        time a configuration request holds it. The work was done before, outside the lock."""
+        with self.loop.lock:
+            t0 = time.perf_counter()
+            out = fn(*args)
+            held = time.perf_counter() - t0
+        if held > self.lock_hold_max:
+            self.lock_hold_max = held
+        return out
+
     def _gains_msgs(self, gains):
         return [JointGains(name=n, kp=float(gains['kp'][i]), kv=float(gains['kv'][i]),
                            ki=float(gains['ki'][i])) for i, n in enumerate(JOINT_NAMES)]
@@ -298,8 +318,10 @@ class ServoSupervisor(Node):
                 raise ValueError('no gains given')
             gains, joints = self._merge_gains(request.gains)
             skip_check = request.force or not self.get_parameter('check_stability').value
-            with self.loop.lock:
-                self.core.set_gains(gains['kp'], gains['kv'], gains['ki'], force=skip_check)
+            with self.config_lock:       # prepare (stability check, DOB realisation) unlocked
+                prepared = self.core.prepare_gains(gains['kp'], gains['kv'], gains['ki'],
+                                                   force=skip_check)
+                self._install(self.core.install_gains, prepared)
         except ValueError as exc:
             response.success, response.message = False, f'gains refused: {exc}'
             response.gains = self._gains_msgs(self._current_gains())
@@ -326,8 +348,11 @@ class ServoSupervisor(Node):
             else:
                 traj = from_joint_trajectory_msg(request.trajectory, self.loop.dt, **limits)
                 name = 'trajectory'
-            with self.loop.lock:
-                core.load_trajectory(traj, name)
+            with self.config_lock:       # feedforward of the whole task outside the loop's lock
+                core.deflection_compensation = bool(
+                    self.loop.get_parameter('deflection_compensation').value)
+                task = core.prepare_trajectory(traj, name)
+                self._install(core.install_task, task)
         except ValueError as exc:
             response.success, response.message = False, f'trajectory refused: {exc}'
             self.get_logger().warn(response.message)
@@ -353,9 +378,11 @@ class ServoSupervisor(Node):
             tuned = None
             if request.mode == 'dob' and request.tuned_gains:
                 tuned, _ = self._merge_gains(request.tuned_gains)
-            with self.loop.lock:
-                self.core.set_mode(request.mode, excitation=excitation, tuned_gains=tuned,
-                                   q_bandwidth=request.q_bandwidth)
+            with self.config_lock:       # realisation / experiment built outside the lock
+                prepared = self.core.prepare_mode(request.mode, excitation=excitation,
+                                                  tuned_gains=tuned,
+                                                  q_bandwidth=request.q_bandwidth)
+                self._install(self.core.apply_mode, prepared)
         except (ValueError, KeyError, TypeError) as exc:
             response.success, response.message = False, f'mode refused: {exc}'
             self.get_logger().warn(response.message)
@@ -413,8 +440,12 @@ class ServoSupervisor(Node):
                                 'running?)')
             return response
         start = core.start_posture()
+        # the start a holding servo produces: the motor at F1 of the start posture, the load
+        # sagging under gravity by tau_g/k (not the load exactly on the posture with the motor
+        # deflected by N tau_g/k, which the first samples of every iteration would pay for)
         reset = Reset.Request(position=[float(x) for x in start], reseed=True,
-                              seed=int(self.get_parameter('seed').value), brakes=False)
+                              seed=int(self.get_parameter('seed').value), brakes=False,
+                              hold_motor=True)
         self.message = f'running {core.task.name}'
         t_wall = time.monotonic()
         with loop.lock:
@@ -466,9 +497,10 @@ class ServoSupervisor(Node):
         q = q_now + np.outer(blend, q_goal - q_now)
         traj = from_dense(q, loop.dt)
         saved = core.task
+        move = core.prepare_trajectory(traj, 'move_to_start')
         with loop.lock:
             core.task = None
-            core.load_trajectory(traj, 'move_to_start')
+            core.install_task(move)
             loop.finished.clear()
             core.arm()
         ok = loop.finished.wait(timeout)

@@ -419,7 +419,11 @@ class SimNode(Node):
                 for n, v in zip(names, request.position):
                     q[JOINT_NAMES.index(n)] = v
                 q = self._checked_posture(q)
-            self.robot.reset(q)
+            if request.hold_motor:
+                q_load, theta = self._holding_equilibrium(q)
+                self.robot.reset(q_load, theta=theta)
+            else:
+                self.robot.reset(q)
             if request.reseed:
                 self.imu.reset(int(request.seed))
             self.encoders.reset(self.robot.theta)
@@ -440,12 +444,30 @@ class SimNode(Node):
         if self.mode == 'realtime' or self.free_running:
             self._wall_origin, self._k_origin = time.monotonic(), self.k
         response.success = True
-        response.message = (f'reset to {np.array2string(q, precision=4)} at sample {self.k}'
+        held = ' (the motor held there, the load in equilibrium)' if request.hold_motor else ''
+        response.message = (f'reset to {np.array2string(q, precision=4)}{held} at sample {self.k}'
                             f'{", reseeded" if request.reseed else ""}, brakes '
                             f'{"on" if request.brakes else "off"}')
         self.message = response.message
         self.get_logger().info(response.message)
         return response
+
+    def _holding_equilibrium(self, q_hold):
+        """(load posture, motor angles) of a servo holding q_hold: the motor at N q_hold and the
+        load where the reducer spring carries gravity, K (theta/N - q - q~) = G(q), solved by
+        fixed-point iteration (a contraction: G changes little over the tiny deflection)."""
+        N = self.params.gear_ratio
+        k = self.params.joint_stiffness
+        theta = N * q_hold
+        base = q_hold - self.robot.transmission_error_of(theta)
+        q = base.copy()
+        for _ in range(50):
+            new = base - self.robot.gravity_torque(q) / k
+            done = np.max(np.abs(new - q)) < 1e-14
+            q = new
+            if done:
+                break
+        return self._checked_posture(q), theta
 
     def on_set_brakes(self, request, response):
         self.robot.set_brakes(np.full(6, bool(request.data)))
