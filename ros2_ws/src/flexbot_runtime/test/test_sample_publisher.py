@@ -143,7 +143,8 @@ def test_take_queued_drains_a_raw_subscription(ctx):
 def test_taps_see_every_message_as_bytes(ctx):
     node = node_in(ctx, 'pub')
     sp = SamplePublisher(node, JointState, '/flexbot/motor/encoders', STREAM_QOS)
-    assert sp.publish == sp.publisher.handle.publish_raw        # no taps: nothing in between
+    # no taps: publish is the rcl handle's own (rclpy_private), no Python frame in between
+    assert sp.publish == rclpy_private.raw_publish_function(sp.publisher)
     _, got = receiver(ctx, '/flexbot/motor/encoders')
     wait_for(lambda: sp.publisher.get_subscription_count() > 0, 10, 'match')
     c = JointStateCodec(NAMES)
@@ -156,7 +157,7 @@ def test_taps_see_every_message_as_bytes(ctx):
     sp.remove_tap(first.append)
     sp.publish(c.encode(3, 0, np.full(6, 3.0)))
     sp.remove_tap(second.append)
-    assert sp.publish == sp.publisher.handle.publish_raw
+    assert sp.publish == rclpy_private.raw_publish_function(sp.publisher)
     sp.publish(c.encode(4, 0))
     # the taps got immutable copies (the codec's buffer was rewritten since), in order
     assert all(type(d) is bytes for d in first + second)
