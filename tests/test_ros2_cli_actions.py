@@ -235,23 +235,33 @@ def test_topic_info_and_hz(ros_env, processes, graph):
     probe = graph.create_node('probe')
     probe.create_subscription(Float64, '/test/ticks', lambda _m: None, 10)
 
-    code, out, err = ros2(ros_env, 'topic', 'info', '/test/ticks')
-    assert code == 0, err
-    assert out.splitlines() == ['Type: std_msgs/msg/Float64', 'Publisher count: 1',
-                                'Subscription count: 1']
-    code, out, err = ros2(ros_env, 'topic', 'info', '/test/in')
-    assert code == 0, err
-    assert out.splitlines()[1:] == ['Publisher count: 0', 'Subscription count: 1']
-    code, _, err = ros2(ros_env, 'topic', 'info', '/test/none', '--timeout', '1')
-    assert code == 1 and "unknown topic '/test/none'" in one_error_line(err)
+    def info():
+        code, out, err = ros2(ros_env, 'topic', 'info', '/test/ticks')
+        assert code == 0, err
+        assert out.splitlines() == ['Type: std_msgs/msg/Float64', 'Publisher count: 1',
+                                    'Subscription count: 1']
+        code, out, err = ros2(ros_env, 'topic', 'info', '/test/in')
+        assert code == 0, err
+        assert out.splitlines()[1:] == ['Publisher count: 0', 'Subscription count: 1']
 
-    code, out, err = ros2(ros_env, 'topic', 'hz', '/test/ticks', '--duration', '4')
-    assert code == 0, err
-    rates = [float(r) for r in re.findall(r'^average rate: ([0-9.]+)$', out, re.M)]
-    windows = [int(w) for w in re.findall(r'window: (\d+)$', out, re.M)]
-    assert len(rates) >= 2, out
-    assert rates[-1] == pytest.approx(25.0, rel=0.3), out
-    assert windows == sorted(windows) and windows[-1] > windows[0], out
+    def unknown_and_list():
+        code, _, err = ros2(ros_env, 'topic', 'info', '/test/none', '--timeout', '1')
+        assert code == 1 and "unknown topic '/test/none'" in one_error_line(err)
+        # topic list hides the topics inside the action (a name token starting with _).
+        code, out, err = ros2(ros_env, 'topic', 'list')
+        assert code == 0, err
+        assert '/test/ticks' in out.splitlines() and '/_action/' not in out, out
+
+    def hz():
+        code, out, err = ros2(ros_env, 'topic', 'hz', '/test/ticks', '--duration', '4')
+        assert code == 0, err
+        rates = [float(r) for r in re.findall(r'^average rate: ([0-9.]+)$', out, re.M)]
+        windows = [int(w) for w in re.findall(r'window: (\d+)$', out, re.M)]
+        assert len(rates) >= 2, out
+        assert rates[-1] == pytest.approx(25.0, rel=0.3), out
+        assert windows == sorted(windows) and windows[-1] > windows[0], out
+
+    in_parallel(info, unknown_and_list, hz)
 
 
 def test_bag_record_info_play(ros_env, processes, graph, tmp_path):
