@@ -5,7 +5,12 @@
 with the motor-side position error e_m = theta_m,ref - theta_m and velocity error
 de_m = dtheta_m,ref - dtheta_m.  W1 and W2 are diagonal (scalars or one weight per joint; the
 dissertation's single-joint tuning used W1 = 1, W2 = 0.3).  As in eq 3.27 the sum runs over
-samples, not time, so J scales with the servo rate.  Besides J: the per-joint cost (J = its sum),
+samples, not time, so J scales with the servo rate.
+
+The load-side cost (the dissertation's future work, sec 3.7: tune on what the tool does, not the
+motor) is the same sum on the load-side error e_l = q_ref - q from the ground truth, expressed
+in motor units so that it compares with J: J_l = sum W1 (N e_l)^2 + W2 (N de_l)^2, with de_l the
+central difference of e_l (np.gradient) at the sample time.  Besides J: the per-joint cost (J = its sum),
 RMS and max motor-side errors (position and velocity), RMS and max load-side errors (when the load
 side is given), peak torque and the number of samples at the torque limit, per joint.
 """
@@ -64,15 +69,18 @@ def iteration_cost(e_m, de_m, w1=W1_DEFAULT, w2=W2_DEFAULT):
 
 
 def iteration_metrics(theta_ref, dtheta_ref, theta, dtheta, q_ref=None, q=None, tau=None,
-                      torque_limit=np.inf, w1=W1_DEFAULT, w2=W2_DEFAULT) -> dict:
+                      torque_limit=np.inf, w1=W1_DEFAULT, w2=W2_DEFAULT, gear_ratio=None,
+                      dt=None) -> dict:
     """Everything an iteration result reports, from the recorded series (all (T, n), SI units).
 
     theta_ref/dtheta_ref/theta/dtheta: motor side [rad, rad/s]; q_ref/q: load side [rad] (optional,
     the ground truth, for evaluation); tau: applied motor torque [N m] (optional); torque_limit per
     joint.  Returns a dict of floats and (n,) arrays:
     cost, cost_per_joint (eq 3.27, weights w1, w2), w1, w2, motor_rms, motor_max, motor_vel_rms,
-    motor_vel_max, load_rms, load_max (NaN when no load side), peak_torque, saturation_count
-    (samples with |tau| >= limit; zeros when no tau), samples.
+    motor_vel_max, load_rms, load_max (NaN when no load side), load_cost and
+    load_cost_per_joint (the load-side cost of the module docstring; NaN without the load side or
+    without gear_ratio and dt), peak_torque, saturation_count (samples with |tau| >= limit; zeros
+    when no tau), samples.
     """
     theta_ref = _series('theta_ref', theta_ref)
     shape = theta_ref.shape
@@ -101,6 +109,18 @@ def iteration_metrics(theta_ref, dtheta_ref, theta, dtheta, q_ref=None, q=None, 
     else:
         out['load_rms'] = np.full(n, np.nan)
         out['load_max'] = np.full(n, np.nan)
+    out['load_cost'] = float('nan')
+    out['load_cost_per_joint'] = np.full(n, np.nan)
+    if q_ref is not None and gear_ratio is not None and dt is not None:
+        gr = np.asarray(gear_ratio, dtype=float)
+        if gr.shape != (n,) or not np.all(np.isfinite(gr)) or np.any(gr <= 0):
+            raise ValueError(f'gear_ratio must be {n} finite values > 0, got {gear_ratio!r}')
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f'dt must be finite and > 0, got {dt!r}')
+        em = el * gr
+        dem = np.gradient(em, dt, axis=0) if shape[0] > 1 else np.zeros_like(em)
+        out['load_cost'], out['load_cost_per_joint'] = iteration_cost(em, dem, w1a, w2a)
     lim = _limits(torque_limit, n)
     if tau is not None:
         tau = _series('tau', tau, shape)

@@ -547,7 +547,8 @@ class ServoCore:
             m = iteration_metrics(task.theta_ref[:n], task.dtheta_ref[:n], rec['theta'][:n],
                                   rec['dtheta'][:n], task.traj.q[:n] if whole else None,
                                   rec['q'][:n] if whole else None,
-                                  rec['tau'][:n], self.torque_limit, self.w1, self.w2)
+                                  rec['tau'][:n], self.torque_limit, self.w1, self.w2,
+                                  gear_ratio=self.N, dt=self.dt)
         out = {'status': self.status, 'message': self.message, 'samples': n,
                'metrics': m, 'task': task.name, 'mode': self.mode, 'iteration': self.iterations}
         if include_signals:

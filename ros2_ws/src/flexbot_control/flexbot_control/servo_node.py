@@ -549,10 +549,12 @@ class ServoSupervisor(Node):
             msg.motor_velocity_error_rms = [float(x) for x in m['motor_vel_rms']]
             msg.load_error_rms = [float(x) for x in m['load_rms']]
             msg.load_error_max = [float(x) for x in m['load_max']]
+            msg.load_cost = float(m['load_cost'])
+            msg.load_joint_cost = [float(x) for x in m['load_cost_per_joint']]
             msg.peak_torque = [float(x) for x in m['peak_torque']]
             msg.saturation_count = [int(x) for x in m['saturation_count']]
         else:
-            msg.cost = float('nan')
+            msg.cost = msg.load_cost = float('nan')
         gains = core.task.gains if core.task.gains is not None else self._current_gains()
         msg.gains = self._gains_msgs(gains)
         self.p_result.publish(msg)

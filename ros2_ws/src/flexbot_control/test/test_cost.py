@@ -71,3 +71,25 @@ def test_bad_input():
         iteration_metrics(z, z, z, z, q_ref=z)
     with pytest.raises(ValueError, match='T >= 1'):
         iteration_metrics(np.zeros((0, 6)), z, z, z)
+
+
+def test_load_side_cost_in_motor_units():
+    """J_l = sum W1 (N e_l)^2 + W2 (N de_l)^2: for e_l = a sin(w t) sampled finely, the sums
+    approach their integrals: N^2 a^2 T/(2 dt) (W1 + W2 w^2) over whole periods."""
+    dt, w, a = 1e-4, 2 * np.pi * 2.0, 1e-3
+    t = np.arange(0, 1.0, dt)
+    n = len(t)
+    q_ref = np.zeros((n, 2))
+    q = np.zeros((n, 2))
+    q[:, 1] = -a * np.sin(w * t)           # e_l = a sin(w t) on joint 2, 0 on joint 1
+    z = np.zeros((n, 2))
+    m = iteration_metrics(z, z, z, z, q_ref, q, w1=1.0, w2=0.3, gear_ratio=[50.0, 100.0],
+                          dt=dt)
+    expect = 100.0 ** 2 * a ** 2 * (n / 2) * (1.0 + 0.3 * w ** 2)
+    assert m['load_cost_per_joint'][0] == 0.0
+    assert m['load_cost_per_joint'][1] == pytest.approx(expect, rel=2e-3)
+    assert m['load_cost'] == pytest.approx(expect, rel=2e-3)
+    # without the gear ratio and dt it is not computed
+    assert np.isnan(iteration_metrics(z, z, z, z, q_ref, q)['load_cost'])
+    with pytest.raises(ValueError, match='gear_ratio'):
+        iteration_metrics(z, z, z, z, q_ref, q, gear_ratio=[1.0], dt=dt)

@@ -43,6 +43,10 @@ float64[] motor_velocity_error_rms
 # Load-side position error (ground truth vs load reference) RMS and maximum [rad, load side].
 float64[] load_error_rms
 float64[] load_error_max
+# Load-side cost: eq. 3.27 on the load-side error in motor units, sum of W1 (N e_l)^2 +
+# W2 (N de_l)^2 (de_l by central differences) [same unit as cost]; NaN without ground truth.
+float64 load_cost
+float64[] load_joint_cost
 # Peak absolute motor torque commanded [N*m].
 float64[] peak_torque
 # Number of samples in which a joint's torque command was saturated at its limit.
