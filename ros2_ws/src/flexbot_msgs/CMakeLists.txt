@@ -26,6 +26,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/SetPayload.srv"
   "srv/StartRecording.srv"
   "srv/StopRecording.srv"
+  "srv/InitialGains.srv"
+  "srv/CheckDob.srv"
   "action/Identify.action"
   "action/Tune.action"
   "action/Shape.action"

@@ -19,6 +19,14 @@ setup(
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
-        'console_scripts': [],
+        'console_scripts': [
+            'tuner = flexbot_tuning.tuner_node:main',
+            'tune = flexbot_tuning.tune_cli:main',
+            'identifier = flexbot_tuning.identifier_node:main',
+            'identify = flexbot_tuning.identify_cli:main',
+            'shaper = flexbot_tuning.shaper_node:main',
+            'shape = flexbot_tuning.shape_cli:main',
+            'dob_range = flexbot_tuning.dob_range:main',
+        ],
     },
 )
