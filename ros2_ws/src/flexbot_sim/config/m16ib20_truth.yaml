@@ -204,6 +204,79 @@ joints:
     - 0.02    # J5
     - 0.05    # J6: 0.55 % of the speed limit
 
+# The servo drive and the motor-side drive train (flexbot_sim/drive.py, eqs. D.1-D.2 there): what
+# limits the real arm's gains (sec. 3.7: J4 and J6 "extremely sensitive to their velocity gain Kv
+# ... beyond a certain value [the joint would] abruptly ... chatter significantly"; Table 4.1: the
+# plain PID of J4 stable for Kv < 0.25).  Without these the two-mass joint with collocated motor
+# feedback is stable for any positive gains in continuous time and only the sampling limits Kv
+# (J4 ~0.8, J6 ~0.08: 3x-12x beyond the dissertation).  Chosen as the smallest set that brings
+# the limits to the dissertation's (scripts/stable_ranges.py prints them):
+#   * current loop + transport delay (all joints): the phase lag every real drive adds; alone it
+#     puts J4's limit at ~0.4 (Table 4.1: < 0.25 stable) and gives J1-J3 finite limits;
+#   * drive-train shafts (J5, J6 only): the small rotors of the wrist motors behind long shafts
+#     and bevel gears to large wave generators; the lightly damped mode they make is what the
+#     velocity loop excites (the high-frequency "chatter") at a few times the tuned Kv.  J4's
+#     motor drives its reducer at the rear of the forearm directly (no long shaft), and the RV
+#     joints J1-J3 have their input stage on the motor shaft (stiff): rigid there.
+drive:
+  # Current (torque) loop bandwidth [Hz], first order (D.1).  Estimate: FANUC alpha-i class
+  # amplifiers close the current loop at 8-16 kHz with a bandwidth of 1-2 kHz (the brief's
+  # range for a digital servo amplifier); the middle of that range for every axis.
+  current_loop_bandwidth_hz:
+    - 1500.0   # J1: 1-2 kHz class, middle
+    - 1500.0   # J2: same amplifier class
+    - 1500.0   # J3
+    - 1500.0   # J4
+    - 1500.0   # J5
+    - 1500.0   # J6
+  # Transport delay [s] from the sample instant until the command takes effect (D.1), a fraction
+  # of the 0.5 ms sample.  Sec. 2.3 / Fig. 2.5: the xPC target's torque command goes through the
+  # digital-to-analog servo adaptor (DSA) to the robot controller, which converts it to current;
+  # the encoders come back over the HSSB serial bus.  Estimate: half a sample for the two
+  # transfers and the drive's own computation (0.25 ms).
+  transport_delay:
+    - 2.5e-4   # J1: DSA + HSSB path, half a 0.5 ms sample (estimate)
+    - 2.5e-4   # J2: same path for every axis
+    - 2.5e-4   # J3
+    - 2.5e-4   # J4
+    - 2.5e-4   # J5
+    - 2.5e-4   # J6
+  # Share of the motor-side inertia J_m behind the drive-train shaft (the reducer input: wave
+  # generator, bevel gear pair, shaft) f = J_in / J_m (D.2); the rotor with the encoder keeps
+  # (1 - f) J_m.  Harmonic Drive CSF catalogue wave-generator inertias: size 17 0.079e-4,
+  # size 25 0.413e-4 kg m^2.  J5 (a size-25 unit for ~350 N m peak): 0.41e-4 + ~0.13e-4 bevel
+  # gears and shaft = 0.54e-4 of J_m = 0.6e-4 -> 0.9 (a small ~0.2 kW rotor, 0.6e-5).  J6
+  # (size 17): 0.08e-4 + ~0.02e-4 = 0.1e-4 of 0.2e-4 -> 0.5.  J1-J4: 0 (rigid, see above).
+  shaft_inertia_fraction:
+    - 0.0   # J1: RV input stage on the motor shaft, rigid
+    - 0.0   # J2: same
+    - 0.0   # J3: same
+    - 0.0   # J4: motor drives the J4 reducer directly at the forearm rear, rigid
+    - 0.9   # J5: size-25 wave generator + bevel gears + shaft behind a ~0.6e-5 rotor
+    - 0.5   # J6: size-17 wave generator + bevel gears + shaft, half of J_m
+  # The shaft's own mode sqrt(k_s (1/J_r + 1/J_in)) / 2 pi [Hz] (0 = rigid).  Estimate: a
+  # ~0.6 m hollow steel shaft through the forearm tube with a bevel-gear mesh puts the
+  # first torsional mode of a wrist drive train at a few hundred Hz, above the 25-65 Hz reducer
+  # modes and below the 1 kHz class of a motor's own shaft; 250 / 200 Hz here (J5's longer
+  # shaft carries a lighter rotor against a heavier input).  Sized so that chatter begins at
+  # 2-3x the Table 3.1 Kv (sec. 3.7).
+  shaft_frequency_hz:
+    - 0.0     # J1 rigid
+    - 0.0     # J2 rigid
+    - 0.0     # J3 rigid
+    - 0.0     # J4 rigid
+    - 250.0   # J5: forearm shaft + bevel gears, torsional mode (estimate)
+    - 200.0   # J6: forearm shaft + bevel gears, torsional mode (estimate)
+  # Damping ratio of the shaft mode.  Estimate: steel shafts and gear meshes are lightly damped
+  # (structural damping 0.02-0.05; the bearings and the grease of the bevel mesh add a little).
+  shaft_damping_ratio:
+    - 0.0    # J1 (no shaft mode)
+    - 0.0    # J2
+    - 0.0    # J3
+    - 0.0    # J4
+    - 0.05   # J5: upper end of structural damping
+    - 0.05   # J6: same
+
 kinematics:
   # DESIGN.md sec. 4 (ROS-Industrial fanuc_m16ib_support, m16ib20 macro), all rpy 0.
   base_height: 0.525            # base_link -> base z [m], DESIGN.md

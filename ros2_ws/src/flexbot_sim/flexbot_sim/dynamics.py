@@ -46,6 +46,8 @@ import scipy.linalg
 from flexbot_description.model import build_model, payload_inertia, validate_payload
 from flexbot_description.params import RobotParams
 
+from flexbot_sim.drive import DriveParams, window_means
+
 N_J = 6
 # integrator margins (see module docstring)
 OSC_LIMIT = 0.3      # |Im lambda| h for an accurate oscillation (stability limit: 2)
@@ -90,35 +92,85 @@ def sample_postures(params: RobotParams, count: int = 24, seed: int = 20240501) 
     return out
 
 
-def fastest_eigenvalues(params: RobotParams, postures=None) -> tuple[float, float]:
+def drive_matrices(params: RobotParams, drive: DriveParams | None = None, friction=True,
+                   damping=True):
+    """Stiffness K, damping C (18x18) and the motor-side masses (12,) of eqs. 2.9-2.10 with the
+    drive train of flexbot_sim.drive (D.2) on the coordinates [q; theta; theta_in] (theta_in =
+    the reducer input of a joint with a drive-train shaft; a dead coordinate, mass 0, for a
+    rigid one): the reducer couples q with theta_in (shaft) or theta (rigid), the shaft theta
+    with theta_in.  ``drive=None``: the drive of ``params`` (its ``drive`` section)."""
+    drive = DriveParams.of(params) if drive is None else drive
+    N = params.gear_ratio
+    kj = params.joint_stiffness
+    dj = params.joint_damping if damping else np.zeros(N_J)
+    dm = params.motor_damping if damping else np.zeros(N_J)
+    dl = params.load_damping if friction else np.zeros(N_J)
+    jr, jin, ks, ds = drive.shaft_coefficients(params.motor_inertia)
+    shaft = drive.has_shaft
+    if not damping:
+        ds = np.zeros(N_J)
+    K = np.zeros((3 * N_J, 3 * N_J))
+    C = np.zeros((3 * N_J, 3 * N_J))
+    ii = np.arange(N_J)
+    q_i, th_i, in_i = ii, ii + N_J, ii + 2 * N_J
+    g_i = np.where(shaft, in_i, th_i)               # the reducer's motor-side coordinate
+    for M, c in ((K, kj), (C, dj)):
+        M[q_i, q_i] += c
+        M[q_i, g_i] -= c / N
+        M[g_i, q_i] -= c / N
+        M[g_i, g_i] += c / N ** 2
+    for M, c in ((K, ks), (C, ds)):
+        M[th_i, th_i] += c
+        M[th_i, in_i] -= c
+        M[in_i, th_i] -= c
+        M[in_i, in_i] += c
+    C[q_i, q_i] += dl
+    C[th_i, th_i] += dm
+    masses = np.concatenate([jr, jin])
+    return K, C, masses, g_i
+
+
+def fastest_eigenvalues(params: RobotParams, postures=None, drive: bool = True
+                        ) -> tuple[float, float]:
     """(omega_max, rate_max) [1/s] over ``postures`` (default :func:`sample_postures`) with no
     payload, from the model linearised at rest (gravity stiffness neglected, < 1 % of k_j):
     omega_max = the fastest undamped mode, sqrt of the largest eigenvalue of K v = w^2 M v (a
     moving joint is not damped by its Coulomb friction, so the modes must be resolved without
     it); rate_max = the largest |lambda| of the full state matrix with the dampers, viscous
-    friction and the Coulomb slopes F_c / v_s at v = 0 (the stiffest damping rate)."""
+    friction and the Coulomb slopes F_c / v_s at v = 0 (the stiffest damping rate).  With
+    ``drive`` the drive-train shafts of flexbot_sim.drive are included (their modes are the
+    fastest); the current loop (D.1) is integrated exactly and sets no limit."""
     model = build_model(params, payload_mass=0.0)
     data = model.createData()
-    K, C = linear_matrices(params)
-    C = C + np.diag(coulomb_slopes(params))
+    dp = DriveParams.of(params) if drive else DriveParams.ideal()
+    K, C, masses, _ = drive_matrices(params, dp)
+    C = C.copy()
+    C[np.arange(12), np.arange(12)] += coulomb_slopes(params)
+    live = np.concatenate([np.ones(2 * N_J, bool), dp.has_shaft])    # drop dead theta_in
+    K, C = K[np.ix_(live, live)], C[np.ix_(live, live)]
+    n = int(live.sum())
     w_osc = w_rate = 0.0
     for q in (sample_postures(params) if postures is None else postures):
-        M = np.zeros((2 * N_J, 2 * N_J))
+        M = np.zeros((3 * N_J, 3 * N_J))
         M[:N_J, :N_J] = _sym(pin.crba(model, data, np.asarray(q, float)))
-        M[N_J:, N_J:] = np.diag(params.motor_inertia)
+        M[N_J:, N_J:] = np.diag(masses)
+        M = M[np.ix_(live, live)]
         w2 = scipy.linalg.eigh(K, M, eigvals_only=True)
         w_osc = max(w_osc, float(np.sqrt(max(w2.max(), 0.0))))
         Minv = np.linalg.inv(M)
-        A = np.block([[np.zeros((12, 12)), np.eye(12)], [-Minv @ K, -Minv @ C]])
+        A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ C]])
         w_rate = max(w_rate, float(np.abs(np.linalg.eigvals(A)).max()))
     return w_osc, w_rate
 
 
-def default_substeps(params: RobotParams, dt: float = 5e-4, eigenvalues=None) -> int:
+def default_substeps(params: RobotParams, dt: float = 5e-4, eigenvalues=None,
+                     drive: bool = True) -> int:
     """Smallest number of leapfrog substeps per servo sample ``dt`` meeting the margins of the
     module docstring: omega_max h <= 0.3 and rate_max h <= 1.0 with h = dt / substeps
-    (``eigenvalues``: a precomputed :func:`fastest_eigenvalues` result)."""
-    w_osc, w_rate = fastest_eigenvalues(params) if eigenvalues is None else eigenvalues
+    (``eigenvalues``: a precomputed :func:`fastest_eigenvalues` result; ``drive``: with the
+    drive-train modes of flexbot_sim.drive)."""
+    w_osc, w_rate = (fastest_eigenvalues(params, drive=drive) if eigenvalues is None
+                     else eigenvalues)
     return max(1, math.ceil(w_osc * dt / OSC_LIMIT - 1e-12),
                math.ceil(w_rate * dt / RATE_LIMIT - 1e-12))
 
@@ -127,34 +179,47 @@ class FlexibleJointRobot:
     """Six flexible joints, eqs. 2.9-2.10, integrated one servo sample at a time.
 
     ``FlexibleJointRobot(params, substeps=None, dt=5e-4, payload_mass=None, payload_com=None,
-    q0=None)``: ``params`` from :func:`flexbot_sim.truth.load_truth_params`; ``substeps`` per
-    servo sample (default :func:`default_substeps` for the nominal sample ``dt``); payload
-    (default: the file's) on tool0; the robot starts in static equilibrium at ``q0`` (default:
-    the 'home' posture), brakes off, nothing locked, friction/damping/TE on.
+    q0=None, drive=True)``: ``params`` from :func:`flexbot_sim.truth.load_truth_params`;
+    ``substeps`` per servo sample (default :func:`default_substeps` for the nominal sample
+    ``dt``); payload (default: the file's) on tool0; the robot starts in static equilibrium at
+    ``q0`` (default: the 'home' posture), brakes off, nothing locked, friction/damping/TE on;
+    ``drive``: the drive of flexbot_sim.drive (current loop, transport delay, drive-train
+    shafts) from the file's ``drive`` section, False = the plant of eqs. 2.9-2.10 alone (torque
+    = command over the sample, rigid shafts; also the substeps are then chosen without the
+    shaft modes: the path before the drive existed, kept for comparisons).
 
     Attributes (numpy arrays of shape (6,), views of the state: read them, do not assign into
     them; use :meth:`reset`):
       q, dq          load-side joint positions [rad] and velocities [rad/s]
-      theta, dtheta  motor positions [motor rad] and velocities [motor rad/s]
+      theta, dtheta  motor (rotor, encoder) positions [motor rad] and velocities [motor rad/s]
+      theta_in, dtheta_in  reducer-input positions/velocities of joints with a drive-train
+                     shaft (equal to nothing meaningful on rigid joints) [motor rad, rad/s]
       ddq, ddtheta   accelerations of the last force evaluation (end of the last substep)
-      tau_applied    motor torque applied in the last step (after the torque limit; 0 on a
-                     braked or locked joint) [N m]
+      tau_applied    motor torque command applied in the last step (after the torque limit;
+                     0 on a braked or locked joint) [N m]
+      tau_motor      electromagnetic torque at the end of the last step (the command through
+                     the current loop and transport delay of (D.1); = tau_applied without the
+                     drive) [N m]
       brakes         bool (6,), True = brake holds that motor (see :meth:`set_brakes`)
       locked         bool (6,), joints locked rigid by :meth:`lock_joints`
       limit_hits     int (6,), number of hard-stop contacts since reset
       limit_active   bool (6,), joint currently on its hard stop
       saturation_count int (6,), samples in which the command exceeded the torque limit
       time           simulated time [s];  substeps, model (pinocchio.Model), data
-      friction, damping, transmission_error   switches (see :meth:`set_switches`)
+      friction, damping, transmission_error, drive   switches (see :meth:`set_switches`)
     Main call: :meth:`step` (tau_motor, dt) advances one servo sample.
     """
 
     def __init__(self, params: RobotParams, substeps: int | None = None, dt: float = 5e-4,
-                 payload_mass: float | None = None, payload_com=None, q0=None):
+                 payload_mass: float | None = None, payload_com=None, q0=None,
+                 drive: bool = True):
         self.params = params
         if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f'dt must be finite and > 0, got {dt!r}')
-        w_osc, w_rate = fastest_eigenvalues(params)
+        if not isinstance(drive, (bool, np.bool_)):
+            raise ValueError(f'drive must be a bool, got {drive!r}')
+        self.drive_params = DriveParams.of(params)
+        w_osc, w_rate = fastest_eigenvalues(params, drive=bool(drive))
         if substeps is None:
             substeps = default_substeps(params, dt, (w_osc, w_rate))
         if (isinstance(substeps, (bool, np.bool_))
@@ -183,39 +248,50 @@ class FlexibleJointRobot:
         self._hi = p.position_upper.copy()
         self._tau_lim = p.torque_limit.copy()
         self._neg_tau_lim = -p.torque_limit
-        self._invJm = 1.0 / p.motor_inertia
 
-        # One contiguous vector z = [q, theta, dq, dtheta | u | tanh(v/v_s) | sin(h theta + phi) |
-        # cos(h theta + phi) dtheta] (54).  All forces of eqs. 2.9-2.10 are linear in z, so a
-        # single 12x54 matrix-vector product gives them (spring, dampers, viscous friction,
-        # input, Coulomb, transmission error): the hot path is a handful of ufuncs and one dot.
-        self._z = np.zeros(9 * N_J)
+        # One contiguous vector z = [q, theta, theta_in, dq, dtheta, dtheta_in | u |
+        # tanh(v/v_s) (load, rotor) | sin(h theta + phi) | cos(h theta + phi) dtheta] (72).
+        # All forces of eqs. 2.9-2.10 and (D.2) are linear in z, so a single 18x72
+        # matrix-vector product gives them (spring, shaft, dampers, viscous friction, input,
+        # Coulomb, transmission error): the hot path is a handful of ufuncs and one dot.
+        # theta_in is the reducer input behind a drive-train shaft; on a rigid joint it is a
+        # dead coordinate (no force, zero inverse mass) and the reducer acts on theta.
+        self._z = np.zeros(12 * N_J)
         z = self._z
-        self._s = z[:24]
-        self._x = z[:12]
-        self._v = z[12:24]
+        self._x = z[:18]
+        self._v = z[18:36]
         self.q = z[0:6]
         self.theta = z[6:12]
-        self.dq = z[12:18]
-        self.dtheta = z[18:24]
-        self._u = z[24:30]                # applied motor torque of the current sample
-        self._tanh = z[30:42]
-        self._te2 = z[42:54].reshape(2, N_J)
+        self.theta_in = z[12:18]
+        self.dq = z[18:24]
+        self.dtheta = z[24:30]
+        self.dtheta_in = z[30:36]
+        self._vlm = z[18:30]              # [dq, dtheta] (Coulomb)
+        self._u = z[36:42]                # motor torque of the current force evaluation
+        self._tanh = z[42:54]
+        self._te2 = z[54:66].reshape(2, N_J)
         self._te_c = self._te2[1]
-        self._a = np.zeros(2 * N_J)
+        self._a = np.zeros(3 * N_J)
         self.ddq = self._a[:N_J]
-        self.ddtheta = self._a[N_J:]
+        self.ddtheta = self._a[N_J:2 * N_J]
+        self.ddtheta_in = self._a[2 * N_J:]
+        self._am = self._a[N_J:]          # motor-side accelerations (rotor, input)
         # work arrays
-        self._F = np.zeros(2 * N_J)
+        self._F = np.zeros(3 * N_J)
         self._Fl = self._F[:N_J]
         self._Fm = self._F[N_J:]
-        self._t12 = np.zeros(2 * N_J)
+        self._t12 = np.zeros(3 * N_J)
         self._qc = np.zeros(N_J)
         self._t6 = np.zeros(N_J)
         self._ones = np.ones(N_J)
         self._du = np.zeros(N_J)
-        self.tau_applied = self._u
-        self._inv_m_eff = np.zeros(N_J)   # 1/J_m, 0 on braked/locked joints
+        self.tau_applied = np.zeros(N_J)  # the command of the last step (clipped, masked)
+        self.tau_motor = np.zeros(N_J)    # torque state of the current loop (end of step)
+        self._u_old = np.zeros(N_J)       # the command of the previous sample (delay)
+        self._inv_m_eff = np.zeros(2 * N_J)   # 1/J_r, 1/J_in; 0 on held/dead coordinates
+        self._inv_r = self._inv_m_eff[:N_J]
+        self.drive = bool(drive)
+        self._shaft = self.drive_params.has_shaft.copy()
 
         self.brakes = np.zeros(N_J, dtype=bool)
         self.locked = np.zeros(N_J, dtype=bool)
@@ -230,6 +306,7 @@ class FlexibleJointRobot:
         self.friction = True
         self.damping = True
         self.transmission_error = True
+        self._drive_dt = -1.0             # sample time the drive coefficients are for
         self._h = self._hh = -1.0
         self._dt_cached = -1.0
         self._rebuild_coefficients()
@@ -240,39 +317,83 @@ class FlexibleJointRobot:
 
     # ------------------------------------------------------------------ configuration
     def _rebuild_coefficients(self):
-        """The 12x54 force matrix W (F = W z) for the current switches."""
+        """The 18x72 force matrix W (F = W z) and the motor-side masses for the current
+        switches."""
         p = self.params
-        K, C = linear_matrices(p, friction=self.friction, damping=self.damping)
-        W = np.zeros((2 * N_J, 9 * N_J))
-        W[:, :24] = -np.hstack([K, C])                    # springs, dampers, viscous friction
-        W[N_J:, 24:30] = np.eye(N_J)                       # + tau_m on the motor side
+        dp = self.drive_params if self.drive else DriveParams.ideal()
+        K, C, masses, g_i = drive_matrices(p, dp, friction=self.friction, damping=self.damping)
+        self._shaft = dp.has_shaft.copy()
+        self._dp = dp
+        W = np.zeros((3 * N_J, 12 * N_J))
+        W[:, :36] = -np.hstack([K, C])                    # springs, dampers, viscous friction
+        W[N_J:2 * N_J, 36:42] = np.eye(N_J)                # + tau_m on the rotor
         self._fric_on = bool(self.friction and np.any(
             (p.load_coulomb > 0) | (p.motor_coulomb > 0)))
-        if self._fric_on:                                  # - F_c tanh(v / v_s)
-            W[:, 30:42] = -np.diag(np.concatenate([p.load_coulomb, p.motor_coulomb]))
+        if self._fric_on:                                  # - F_c tanh(v / v_s), load and rotor
+            W[:2 * N_J, 42:54] = -np.diag(np.concatenate([p.load_coulomb, p.motor_coulomb]))
         self._inv_vs = 1.0 / np.concatenate([p.coulomb_velocity,
                                              p.gear_ratio * p.coulomb_velocity])
         self._te_on = bool(self.transmission_error and np.any(p.te_amplitude > 0))
         if self._te_on:
-            # e = k_j q~ + d_j dq~ enters as -e on the load side, +e/N on the motor side
+            # e = k_j q~ + d_j dq~ enters as -e on the load side, +e/N on the reducer's
+            # motor-side coordinate (theta, or theta_in behind a shaft)
             dj = p.joint_damping if self.damping else np.zeros(N_J)
             ks = p.joint_stiffness * p.te_amplitude                # times sin(h theta + phi)
             kc = dj * p.te_amplitude * p.te_harmonic               # times cos(..) dtheta
-            W[:N_J, 42:48] = -np.diag(ks)
-            W[N_J:, 42:48] = np.diag(ks / p.gear_ratio)
-            W[:N_J, 48:54] = -np.diag(kc)
-            W[N_J:, 48:54] = np.diag(kc / p.gear_ratio)
+            ii = np.arange(N_J)
+            W[ii, 54 + ii] = -ks
+            W[g_i, 54 + ii] = ks / p.gear_ratio
+            W[ii, 60 + ii] = -kc
+            W[g_i, 60 + ii] = kc / p.gear_ratio
         self._W = W
+        self._masses = masses
+        self._K_shaft = (K[np.arange(N_J) + N_J, np.arange(N_J) + N_J] * self._shaft)
+        self._inv_masses = np.where(masses > 0, 1.0 / np.where(masses > 0, masses, 1.0), 0.0)
         self._te_h2 = np.vstack([p.te_harmonic, p.te_harmonic])
         self._te_phi2 = np.vstack([p.te_phase, p.te_phase + 0.5 * np.pi])   # sin and cos
         self._tanh[:] = 0.0
         self._te2[:] = 0.0
+        self._drive_dt = -1.0
+        self._dt_cached = -1.0
+        if hasattr(self, 'brakes'):
+            self._update_inv_m_eff()
+
+    def _drive_coefficients(self, dt: float) -> None:
+        """Mean torque of the current loop (D.1) over each leapfrog kick window of a sample of
+        ``dt`` (flexbot_sim.drive.window_means): window 0 = the first half kick [0, h/2],
+        window n = [(n - 1/2) h, (n + 1/2) h] around force evaluation n, window S = the last
+        half kick [S h - h/2, S h]; plus the torque at the end of the sample."""
+        S = self.substeps
+        h = dt / S
+        wins = [(0.0, 0.5 * h)] + [((n - 0.5) * h, min((n + 0.5) * h, dt))
+                                   for n in range(1, S + 1)]
+        wins[-1] = ((S - 0.5) * h, dt)
+        dp = self._dp
+        C = window_means(dp.current_loop_bandwidth_hz, dp.transport_delay, dt, wins)
+        self._drv = np.ascontiguousarray(C)            # (S + 2, 3, 6)
+        self._drive_ideal = bool(np.all(dp.transport_delay == 0)
+                                 and np.all(~np.isfinite(dp.current_loop_bandwidth_hz)))
+        self._drive_dt = dt
 
     def set_switches(self, friction: bool | None = None, damping: bool | None = None,
-                     transmission_error: bool | None = None) -> None:
+                     transmission_error: bool | None = None, drive: bool | None = None) -> None:
         """Turn model parts on/off (energy tests): ``friction`` = Coulomb on both sides and the
-        load-side viscous D_l; ``damping`` = reducer d_j and motor d_m; ``transmission_error``
-        = q~.  The state is kept; accelerations are re-evaluated."""
+        load-side viscous D_l; ``damping`` = reducer d_j, motor d_m and shaft d_s;
+        ``transmission_error`` = q~; ``drive`` = the current loop, transport delay and
+        drive-train shafts of flexbot_sim.drive (off: torque = command, shafts rigid, the input
+        side follows the rotor).  The state is kept (switching the drive off puts each reducer
+        input on its rotor); accelerations are re-evaluated; the substeps stay."""
+        if drive is not None and not isinstance(drive, (bool, np.bool_)):
+            raise ValueError(f'drive must be a bool, got {drive!r}')
+        if drive is not None and not drive and self.drive:
+            self.theta_in[self._shaft] = self.theta[self._shaft]
+            self.dtheta_in[self._shaft] = self.dtheta[self._shaft]
+        if drive is not None and drive and not self.drive:
+            np.copyto(self.theta_in, self.theta)
+            np.copyto(self.dtheta_in, self.dtheta)
+        if drive is not None:
+            self.drive = bool(drive)
+            np.copyto(self.tau_motor, self.tau_applied)
         for name, val in (('friction', friction), ('damping', damping),
                           ('transmission_error', transmission_error)):
             if val is not None:
@@ -283,9 +404,12 @@ class FlexibleJointRobot:
         self._evaluate()
 
     def _update_inv_m_eff(self):
-        np.copyto(self._inv_m_eff, self._invJm)
+        """1/J of the rotor (0 on braked or locked joints) and of the reducer input (0 on
+        locked joints and where there is no shaft)."""
+        np.copyto(self._inv_m_eff, self._inv_masses)
         held = self.brakes | self.locked
-        self._inv_m_eff[held] = 0.0
+        self._inv_m_eff[:N_J][held] = 0.0
+        self._inv_m_eff[N_J:][self.locked] = 0.0
         self._any_held = bool(held.any())
         self._any_locked = bool(self.locked.any())
 
@@ -307,6 +431,8 @@ class FlexibleJointRobot:
         m = self._mask(engaged, 'brakes')
         self.brakes[:] = m
         self.dtheta[m] = 0.0
+        self.tau_motor[m] = 0.0           # the amplifier is off under a brake
+        self._u_old[m] = 0.0
         self._update_inv_m_eff()
         self._evaluate()
 
@@ -318,6 +444,9 @@ class FlexibleJointRobot:
         self._free_idx = np.flatnonzero(~m)
         self.dq[m] = 0.0
         self.dtheta[m] = 0.0
+        self.dtheta_in[m] = 0.0
+        self.tau_motor[m] = 0.0
+        self._u_old[m] = 0.0
         self._update_inv_m_eff()
         self._evaluate()
 
@@ -365,42 +494,62 @@ class FlexibleJointRobot:
         """Place the robot at load-side posture ``q_load`` (inside the limits) with load
         velocity ``dq`` (default 0) in static equilibrium under gravity:
         theta = N (q + G(q)/k_j + q~(theta)) (fixed point; q~ is tiny), dtheta = N (dq + dq~)
-        (no reducer deflection rate).  The holding motor torque is then G/N.  ``theta`` (motor
-        angles) overrides the equilibrium (e.g. an undeflected start theta = N q for tests).
+        (no reducer deflection rate).  The holding motor torque is then G/N; behind a
+        drive-train shaft the reducer input sits at that theta and the rotor ahead of it by the
+        shaft's twist G / (N k_s).  ``theta`` (motor angles) overrides the equilibrium (e.g. an
+        undeflected start theta = N q for tests; shafts untwisted).  The current loop starts
+        at the holding torque (equilibrium) or at 0 (with ``theta``).
         Resets time, limit and saturation counters; keeps brakes, locks, switches and payload.
         ValueError on bad input (state unchanged)."""
         q = self._check_q(q_load)
         v = np.zeros(N_J) if dq is None else self._check_q(dq, 'dq', check_limits=False)
         th_given = None if theta is None else self._check_q(theta, 'theta', check_limits=False)
         p = self.params
+        twist = np.zeros(N_J)                 # rotor ahead of the reducer input (shafts)
+        hold = np.zeros(N_J)
         if th_given is not None:
             theta = th_given
         else:
             G = pin.computeGeneralizedGravity(self.model, self.data, q)
+            hold = G / self._N
+            if self.drive and self._shaft.any():
+                _, _, ks, _ = self._dp.shaft_coefficients(p.motor_inertia)
+                sh = self._shaft
+                twist[sh] = hold[sh] / ks[sh]
+            # the reducer's motor-side angle; the TE is a function of the rotor angle
             theta = self._N * (q + G / self._kj)
             for _ in range(50):
-                new = self._N * (q + G / self._kj + self.transmission_error_of(theta))
+                new = self._N * (q + G / self._kj + self.transmission_error_of(theta + twist))
                 done = np.max(np.abs(new - theta)) < 1e-13 * (1 + np.max(np.abs(new)))
                 theta = new
                 if done:
                     break
+        theta_rotor = theta + twist
         if self.transmission_error:
-            slope = p.te_amplitude * p.te_harmonic * np.cos(p.te_harmonic * theta + p.te_phase)
+            slope = p.te_amplitude * p.te_harmonic * np.cos(p.te_harmonic * theta_rotor
+                                                           + p.te_phase)
             dtheta = self._N * v / (1.0 - self._N * slope)
         else:
             dtheta = self._N * v
         self.q[:] = q
-        self.theta[:] = theta
+        self.theta[:] = theta_rotor
+        self.theta_in[:] = theta
         self.dq[:] = v
         self.dtheta[:] = dtheta
+        self.dtheta_in[:] = dtheta
         self.dq[self.locked] = 0.0
         self.dtheta[self.locked | self.brakes] = 0.0
+        self.dtheta_in[self.locked] = 0.0
+        held = self.locked | self.brakes
+        self.tau_motor[:] = np.where(held, 0.0, hold) if self.drive else 0.0
+        self._u_old[:] = self.tau_motor
+        self.tau_applied[:] = 0.0
         self.limit_hits[:] = 0
         self.limit_active[:] = False
         self._any_limit = False
         self.saturation_count[:] = 0
         self.time = 0.0
-        self._u[:] = 0.0
+        np.copyto(self._u, self.tau_motor)
         self._evaluate()
 
     # ------------------------------------------------------------------ forces
@@ -408,7 +557,7 @@ class FlexibleJointRobot:
         """Generalised forces F = [load-side torque for aba; motor-side net torque] at the
         current state and applied torque (hot path: in place, no allocation)."""
         if self._fric_on:
-            np.multiply(self._v, self._inv_vs, out=self._tanh)
+            np.multiply(self._vlm, self._inv_vs, out=self._tanh)
             np.tanh(self._tanh, out=self._tanh)
         if self._te_on:
             te = self._te2
@@ -425,7 +574,7 @@ class FlexibleJointRobot:
             self._locked_load_accel()
         else:
             np.copyto(self.ddq, pin.aba(self.model, self.data, self.q, self.dq, self._Fl))
-        np.multiply(self._Fm, self._inv_m_eff, out=self.ddtheta)
+        np.multiply(self._Fm, self._inv_m_eff, out=self._am)
 
     def _locked_load_accel(self):
         """Load accelerations with the locked joints held (ddq = 0 there):
@@ -496,19 +645,37 @@ class FlexibleJointRobot:
             self._h = h
             self._hh = 0.5 * h
         h, hh = self._h, self._hh
-        u, du, t6 = self._u, self._du, self._t6
-        np.copyto(du, u)                                  # du = previous torque
-        # torque applied this sample: clipped to the limits, none on braked/locked motors
-        np.maximum(tau, self._neg_tau_lim, out=u)
-        np.minimum(u, self._tau_lim, out=u)
-        np.subtract(u, tau, out=t6)
+        cmd, t6 = self.tau_applied, self._t6
+        # the command of this sample: clipped to the limits, none on braked/locked motors
+        np.maximum(tau, self._neg_tau_lim, out=cmd)
+        np.minimum(cmd, self._tau_lim, out=cmd)
+        np.subtract(cmd, tau, out=t6)
         if np.dot(t6, t6) != 0.0:
             self.saturation_count += t6 != 0.0
         if self._any_held:
-            u[self.brakes | self.locked] = 0.0
-        # the stored motor acceleration used the previous torque: correct it (linear in u)
+            cmd[self.brakes | self.locked] = 0.0
+        u, du = self._u, self._du
+        np.copyto(du, u)                                  # du = torque of the stored ddtheta
+        if self.drive:
+            # (D.1): the mean torque over each kick window from (tau_m(0), u_old, u_new)
+            if dt != self._drive_dt:
+                self._drive_coefficients(dt)
+                self._drv_y = np.zeros((3, N_J))
+                self._drv_buf = np.zeros_like(self._drv)
+                self._drv_means = np.zeros((self.substeps + 2, N_J))
+            y = self._drv_y
+            np.copyto(y[0], self.tau_motor)
+            np.copyto(y[1], self._u_old)
+            np.copyto(y[2], cmd)
+            means = self._drv_means
+            np.multiply(self._drv, y, out=self._drv_buf)
+            np.add.reduce(self._drv_buf, axis=1, out=means)
+            np.copyto(u, means[0])
+        else:
+            np.copyto(u, cmd)
+        # the stored rotor acceleration used the previous torque: correct it (linear in u)
         np.subtract(u, du, out=du)
-        np.multiply(du, self._inv_m_eff, out=du)
+        np.multiply(du, self._inv_r, out=du)
         np.add(self.ddtheta, du, out=self.ddtheta)
 
         x, v, a, t = self._x, self._v, self._a, self._t12
@@ -516,42 +683,60 @@ class FlexibleJointRobot:
         np.multiply(a, hh, out=t)
         np.add(v, t, out=v)                               # half kick
         last = self.substeps - 1
+        drive = self.drive
         for k in range(self.substeps):
             np.multiply(v, h, out=t)
             np.add(x, t, out=x)                           # drift
             clamp()
+            if drive:
+                np.copyto(u, means[k + 1])                # torque over this kick window
             evaluate()
             np.multiply(a, h if k < last else hh, out=t)
             np.add(v, t, out=v)                           # kick (two merged halves) / last half
             if self._any_limit:
                 self._hold_at_stops()
+        if drive:
+            np.copyto(self.tau_motor, means[-1])
+            np.copyto(self._u_old, cmd)
+        else:
+            np.copyto(self.tau_motor, cmd)
         if self._any_locked:
             self.dq[self.locked] = 0.0
             self.dtheta[self.locked] = 0.0
+            self.dtheta_in[self.locked] = 0.0
         if self._any_limit:
             self._release_limits()
         self.time += dt
 
     # ------------------------------------------------------------------ energy
+    def _gear_angle(self) -> np.ndarray:
+        """The reducer's motor-side angle: theta_in behind a shaft, theta on a rigid joint."""
+        return np.where(self._shaft, self.theta_in, self.theta)
+
     def total_energy(self) -> float:
-        """Kinetic energy of both sides + reducer spring energy + gravity potential [J]:
-        1/2 dq' M dq + 1/2 sum J_m dtheta^2 + 1/2 sum k_j (theta/N - q - q~)^2 + U_g(q)
-        (U_g = pinocchio's potential energy, zero at the base frame height)."""
-        ke = pin.computeKineticEnergy(self.model, self.data, self.q, self.dq)
-        ke_m = 0.5 * float(np.sum(self.params.motor_inertia * self.dtheta ** 2))
-        defl = self.theta * self._invN - self.q - self.transmission_error_of(self.theta)
-        pe_s = 0.5 * float(np.sum(self._kj * defl ** 2))
+        """Kinetic energy of both sides + reducer and shaft spring energy + gravity potential
+        [J]: 1/2 dq' M dq + 1/2 sum (J_r dtheta^2 + J_in dtheta_in^2)
+        + 1/2 sum k_j (theta_g/N - q - q~)^2 + 1/2 sum k_s (theta - theta_in)^2 + U_g(q)
+        (theta_g the reducer's motor-side angle; U_g = pinocchio's potential energy, zero at the
+        base frame height)."""
+        ke = self.kinetic_energy()
+        pe_s = 0.5 * float(np.sum(self._kj * self.deflection() ** 2))
+        tw = np.where(self._shaft, self.theta - self.theta_in, 0.0)
+        pe_sh = 0.5 * float(np.sum(self._K_shaft * tw ** 2))
         pe_g = pin.computePotentialEnergy(self.model, self.data, self.q)
-        return float(ke + ke_m + pe_s + pe_g)
+        return float(ke + pe_s + pe_sh + pe_g)
 
     def kinetic_energy(self) -> float:
-        """Kinetic energy of both sides [J]."""
+        """Kinetic energy of both sides [J] (rotor and reducer input)."""
         ke = pin.computeKineticEnergy(self.model, self.data, self.q, self.dq)
-        return float(ke + 0.5 * np.sum(self.params.motor_inertia * self.dtheta ** 2))
+        m = self._masses
+        return float(ke + 0.5 * np.sum(m[:N_J] * self.dtheta ** 2)
+                     + 0.5 * np.sum(m[N_J:] * self.dtheta_in ** 2))
 
     def deflection(self) -> np.ndarray:
-        """Reducer deflection theta/N - q - q~ [rad, load side]."""
-        return self.theta * self._invN - self.q - self.transmission_error_of(self.theta)
+        """Reducer deflection theta_g/N - q - q~ [rad, load side] (theta_g: the reducer's
+        motor-side angle; the transmission error is a function of the rotor angle)."""
+        return self._gear_angle() * self._invN - self.q - self.transmission_error_of(self.theta)
 
 
 def measure_joint_frf(robot: FlexibleJointRobot, joint: int, q=None, f_lo: float = 1.0,

@@ -71,9 +71,10 @@ def test_reset_places_static_equilibrium(params, robot):
 # ---------------------------------------------------------------- (b) two-mass response
 @pytest.mark.parametrize('joint', range(6))
 def test_locked_joint_frf_matches_two_mass_model(params, robot, joint):
-    """With the other joints locked rigid, friction and TE off, the measured u -> dtheta_m
-    response of each joint has the antiresonance and resonance of eq. 2.7 within 2 %."""
-    robot.set_switches(friction=False, transmission_error=False)
+    """With the other joints locked rigid, friction, TE and the drive (flexbot_sim.drive) off,
+    the measured u -> dtheta_m response of each joint has the antiresonance and resonance of
+    eq. 2.7 within 2 %."""
+    robot.set_switches(friction=False, transmission_error=False, drive=False)
     q = params.posture('identification')
     tm = lin.two_mass_parameters(params, joint, q)
     f_ar, f_r = lin.antiresonance_resonance(tm)
