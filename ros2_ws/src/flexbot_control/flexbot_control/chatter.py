@@ -37,7 +37,6 @@ LEVEL = 0.01        # RMS of the first difference, in units of the scale (torque
 BLOCK = 0.01        # s, block over which the RMS is taken
 HOLD = 0.1          # s, the level must hold this long (consecutive blocks)
 
-_max = np.maximum.reduce
 
 
 def _blocks(dt, block, hold):
@@ -82,8 +81,13 @@ class ChatterDetector:
         self._prev = np.zeros(self.n)
         self._d = np.zeros(self.n)
         self._acc = np.zeros(self.n)
-        self._above = np.zeros(self.n, dtype=bool)
-        self._run = np.zeros(self.n, dtype=np.int64)
+        # float64 throughout: a mixed-dtype ufunc with out= allocates a casting buffer
+        self._tmp = np.zeros(self.n)
+        self._above = np.zeros(self.n)
+        self._run = np.zeros(self.n)
+        self._zeros = np.zeros(self.n)
+        self._ones = np.ones(self.n)
+        self._held = np.full(self.n, self.nh - 0.5)        # run >= nh  <=>  run - held > 0
         self.levels = np.zeros(self.n)
         self.peak = np.zeros(self.n)
         self._k = 0
@@ -123,15 +127,20 @@ class ChatterDetector:
 
     def _end_block(self) -> bool:
         acc, run = self._acc, self._run
-        np.greater(acc, self._thr, out=self._above)
-        np.add(run, 1, out=run)
-        np.multiply(run, self._above, out=run)
+        tmp = self._tmp
+        np.subtract(acc, self._thr, out=tmp)
+        np.heaviside(tmp, self._zeros, out=self._above)    # 1.0 above the level, else 0.0
+        np.add(run, self._ones, out=run)
+        np.multiply(run, self._above, out=run)             # consecutive blocks above
         np.multiply(acc, 1.0 / self.nb, out=acc)        # mean square of the block
         np.sqrt(acc, out=self.levels)
         np.divide(self.levels, self.scale, out=self.levels)
         np.maximum(self.peak, self.levels, out=self.peak)
         acc.fill(0.0)
-        if not self.chattering and _max(run) >= self.nh:
+        # any run >= nh, without a reduction's buffer (np.maximum.reduce allocates ~1 kB)
+        np.subtract(run, self._held, out=tmp)
+        np.heaviside(tmp, self._zeros, out=tmp)
+        if not self.chattering and np.dot(tmp, self._ones) > 0.0:
             self.chattering = True
             self.channel = int(np.argmax(run))
             self.time = self._samples * self.dt
