@@ -40,8 +40,8 @@ from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
-from flexbot_description.linearize import TwoMass, stability_report
-from scipy import optimize
+from flexbot_description.linearize import TwoMass, motor_state_space, stability_report
+from scipy import linalg, optimize
 
 SERVO_DT = 5e-4            # the servo's sample time [s] (2 kHz)
 
@@ -123,6 +123,57 @@ def open_loop_gain_derivative(tm, gains, s) -> np.ndarray:
     s = np.asarray(s, dtype=complex)
     h = np.polyval(beta, s) / np.polyval(alpha, s) / s ** 2
     return np.stack([h * (kv * s + ki), h * (s * s + kp * s), h * (s + kp)])
+
+
+# ------------------------------------------------------------- the servo's check, fast (sec 3.5)
+_ZOH_CACHE: dict = {}
+
+
+def _zoh_plant(tm: TwoMass, dt: float):
+    """(Ad, Bd) of eq 2.2 under a zero-order hold at dt (scipy expm of the augmented matrix),
+    cached per (model, dt): the tuner asks for the same joint hundreds of times."""
+    key = (tm, float(dt))
+    hit = _ZOH_CACHE.get(key)
+    if hit is None:
+        ss = motor_state_space(tm)
+        a, b = np.asarray(ss.A, float), np.asarray(ss.B, float)
+        m = np.zeros((5, 5))
+        m[:4, :4], m[:4, 4:] = a * dt, b * dt
+        e = linalg.expm(m)
+        hit = (e[:4, :4].copy(), e[:4, 4:].copy())
+        if len(_ZOH_CACHE) > 256:
+            _ZOH_CACHE.clear()
+        _ZOH_CACHE[key] = hit
+    return hit
+
+
+def sampled_pole_modulus(tm, gains, dt: float = SERVO_DT) -> float:
+    """Largest |z| of the sampled loop the servo runs (ZOH plant, no extra delay, backward-
+    difference velocity, trapezoidal PI: the loop of linearize.closed_loop_poles with dt and
+    velocity='difference'), for Kp, Kv, Ki > 0, from one 6x6 eigenvalue problem.
+
+    States (plant x, theta_m[k-1], v) with e_v = -((Kp + 1/dt) theta_m - theta_m[k-1]/dt),
+    u = (Kv + Ki dt/2) e_v + Ki v, v' = v + dt e_v: v is the trapezoidal integral's state taken
+    half a sample ahead, so the realisation has order 2 like the servo's (poles z = 1, z = 0 of
+    the controller).  ~0.1 ms against ~8 ms for the python-control route (same poles; test)."""
+    tm = as_two_mass(tm)
+    kp, kv, ki = _gains(gains)
+    if min(kp, kv, ki) <= 0:
+        raise ValueError('sampled_pole_modulus needs Kp, Kv, Ki > 0 (use stability_report)')
+    ad, bd = _zoh_plant(tm, dt)
+    c = np.zeros((1, 4))
+    c[0, 0] = 1.0
+    ev_theta, ev_q1 = -(kp + 1.0 / dt), 1.0 / dt     # e_v = ev_theta theta + ev_q1 q1
+    g = kv + 0.5 * ki * dt                           # u = g e_v + ki v
+    acl = np.zeros((6, 6))
+    acl[:4, :4] = ad + g * ev_theta * (bd @ c)
+    acl[:4, 4:5] = g * ev_q1 * bd
+    acl[:4, 5:6] = ki * bd
+    acl[4, 0] = 1.0                                  # q1' = theta
+    acl[5, 0] = dt * ev_theta                        # v' = v + dt e_v
+    acl[5, 4] = dt * ev_q1
+    acl[5, 5] = 1.0
+    return float(np.max(np.abs(np.linalg.eigvals(acl))))
 
 
 @dataclass(frozen=True)
@@ -263,8 +314,14 @@ class Barrier:
     ``models``: one two-mass model per tuned joint; ``sigma0``, ``gamma``: per joint (scalars
     broadcast); ``dt``: the servo's sample time for :meth:`sampled_ok`."""
 
-    def __init__(self, models: Sequence, sigma0, gamma, dt: float = SERVO_DT):
+    def __init__(self, models: Sequence, sigma0, gamma, dt: float = SERVO_DT,
+                 points: int = 4000):
         self.models = [as_two_mass(m) for m in models]
+        if int(points) != points or points < 10:
+            raise ValueError(f'points must be an integer >= 10, got {points!r}')
+        self.points = int(points)
+        self._cache_key = None
+        self._cache = None
         J = len(self.models)
         if J == 0:
             raise ValueError('Barrier needs at least one joint model')
@@ -283,8 +340,15 @@ class Barrier:
         return x.reshape(-1, 3)
 
     def results(self, x) -> list[BarrierResult]:
-        return [barrier_313(m, g, s, c) for m, g, s, c in
-                zip(self.models, self._split(x), self.sigma0, self.gamma)]
+        """Eq 3.13 per joint at x; the last x is cached (value and gradient ask for the same
+        point one after the other)."""
+        g = self._split(x)
+        key = g.tobytes()
+        if key != self._cache_key:
+            self._cache = [barrier_313(m, gj, s, c, points=self.points) for m, gj, s, c in
+                           zip(self.models, g, self.sigma0, self.gamma)]
+            self._cache_key = key
+        return list(self._cache)
 
     def value(self, x) -> float:
         """Sum of eq 3.13 over the joints (+inf outside the domain)."""
@@ -313,6 +377,8 @@ class Barrier:
         try:
             gains = self._split(x)
             for j, (m, g) in enumerate(zip(self.models, gains)):
+                if np.all(g > 0) and sampled_pole_modulus(m, g, self.dt) < 1.0 - 1e-9:
+                    continue            # the fast check passes; the full report only to refuse
                 ok, _, reason = stability_report(m, *g, dt=self.dt, delay_samples=0,
                                                  velocity='difference')
                 if not ok:
