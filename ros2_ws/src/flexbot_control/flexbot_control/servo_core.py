@@ -41,6 +41,7 @@ from flexbot_control.cascade import (TABLE_3_1_FINAL, TABLE_3_1_INITIAL, PPICasc
                                      identification_gains, validate_gains)
 from flexbot_control.cost import iteration_metrics
 from flexbot_control.dob import DOBController
+from flexbot_control.dob_check import check_dob_admissible, q_bandwidth_hz
 from flexbot_control.excitation import sine_by_sine, sine_sweep
 from flexbot_control.feedforward import (deflected_motor_reference, gravity_feedforward,
                                          load_torques, motor_reference, motor_torque_from_load)
@@ -147,8 +148,9 @@ class ServoCore:
         the sampled loop at :meth:`stability_postures`
         (:func:`~flexbot_control.stability.check_gains_stable`, ZOH without extra delay as in
         lockstep, backward-difference encoder velocity); ``force=True`` skips that check.  In
-        DOB mode C_t is refused only when the controller C_ue* of eq. 4.3 itself has unstable
-        poles (the framework's point is that C_t need not stabilise the plant alone).
+        DOB mode C_t is refused (``force`` or not) when C_t^-1 is unstable or improper, when Q
+        violates eq. 4.6 (:meth:`check_dob`) or the controller C_ue* of eq. 4.3 itself has
+        unstable poles (the framework's point is that C_t need not stabilise the plant alone).
         :meth:`prepare_gains` then :meth:`install_gains`."""
         self.install_gains(self.prepare_gains(kp, kv, ki, force))
 
@@ -167,6 +169,7 @@ class ServoCore:
         kp, kv, ki = validate_gains(kp, kv, ki)
         gains = {'kp': kp, 'kv': kv, 'ki': ki}
         if self.mode == 'dob':       # validates C_ue* (unstable poles refused)
+            self.check_dob(self.gains(), gains, self.dob_omega / (2 * np.pi))
             return {'mode': 'dob', 'gains': gains,
                     'controller': self._make_dob(self.gains(), gains, self.dob_omega)}
         if not force:
@@ -198,6 +201,17 @@ class ServoCore:
             raise ValueError('gains refused, the sampled two-mass loop would not be '
                              'asymptotically stable: ' + '; '.join(reasons))
 
+    def check_dob(self, c, ct, q_bandwidth, postures=None):
+        """ValueError with the reason unless the DOB framework is well posed for C = ``c``,
+        C_t = ``ct`` and Q of ``q_bandwidth`` Hz on the nominal two-mass joints at ``postures``
+        (default :meth:`stability_postures`): C_t^-1 stable and proper, C stabilising G and
+        eq 4.6 (:func:`flexbot_control.dob_check.check_dob_admissible`).  Reads only the
+        model: safe beside the loop."""
+        q = self.stability_postures() if postures is None else postures
+        verdict = check_dob_admissible(self.params, self.model, c, ct, q_bandwidth, self.dt, q)
+        if not verdict.ok:
+            raise ValueError('DOB refused: ' + verdict.message())
+
     def _make_dob(self, c, ct, omega):
         return DOBController((c['kp'], c['kv'], c['ki']), (ct['kp'], ct['kv'], ct['ki']),
                              self.dt, self.torque_limit, omega_n=omega)
@@ -225,10 +239,10 @@ class ServoCore:
         self._check_reconfigurable('mode')
         prepared = {'mode': mode, 'controller': self.cascade}
         if mode == 'dob':
-            bw = float(q_bandwidth) if q_bandwidth else 20.0
-            if not np.isfinite(bw) or bw <= 0:
-                raise ValueError(f'q_bandwidth must be positive, got {q_bandwidth}')
+            bw = q_bandwidth_hz(q_bandwidth, self.dt)     # (0, rate/4] Hz, 0 = 20 Hz
             ct = tuned_gains or self.gains()
+            ct = dict(zip(('kp', 'kv', 'ki'), validate_gains(ct['kp'], ct['kv'], ct['ki'])))
+            self.check_dob(self.gains(), ct, bw)
             prepared['controller'] = self._make_dob(self.gains(), ct, 2 * np.pi * bw)
             prepared['dob_omega'] = 2 * np.pi * bw
             prepared['dob_tuned'] = {k: np.array(v, float) for k, v in ct.items()}
