@@ -77,14 +77,25 @@ def main():
     aba_us = cost['aba(q, v, tau)']
 
     n_steps = int(round(args.seconds / DT))
-    best = float('inf')
-    for _ in range(args.repeats):
-        robot.reset(params.posture('identification'))
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            robot.step(tau, DT)
-        best = min(best, time.perf_counter() - t0)
+
+    def time_steps(r):
+        b = float('inf')
+        for _ in range(args.repeats):
+            r.reset(params.posture('identification'))
+            t0 = time.perf_counter()
+            for _ in range(n_steps):
+                r.step(tau, DT)
+            b = min(b, time.perf_counter() - t0)
+        return b
+    # the plant without the drive of flexbot_sim.drive (current loop, delay, shafts): the path
+    # before issue 10, interleaved with the drive's so both see the same machine load
+    bare = FlexibleJointRobot(params, q0=params.posture('identification'), drive=False)
+    best = best_bare = float('inf')
+    for _ in range(2):
+        best = min(best, time_steps(robot))
+        best_bare = min(best_bare, time_steps(bare))
     step_us = best / n_steps * 1e6
+    bare_us = best_bare / n_steps * 1e6
     best_s = best_c = float('inf')
     for _ in range(args.repeats):
         t0 = time.perf_counter()
@@ -99,7 +110,10 @@ def main():
     print()
     print('| per 0.5 ms sample | us |')
     print('|---|---|')
-    print(f'| physics step ({robot.substeps} substeps, leapfrog) | {step_us:.1f} |')
+    print(f'| physics step with the drive ({robot.substeps} substeps, leapfrog) | {step_us:.1f} |')
+    print(f'| physics step without it (drive=False: {bare.substeps} substeps, the plant before '
+          f'issue 10) | {bare_us:.1f} |')
+    print(f'| cost of the drive per sample | {step_us - bare_us:+.1f} |')
     print(f'| of which pinocchio aba ({robot.substeps} calls) | {robot.substeps * aba_us:.1f} |')
     print(f'| sensor read (encoders, IMU, ground truth; SensorSuite.read) | {sensor_us:.1f} |')
     print('| (SensorSuite.sample, the same as copies in a dataclass) | '
