@@ -9,7 +9,8 @@ States: ``idle`` (hold where the robot stands: the reference is the motor positi
 holding began, the feedforward its gravity torque), ``armed`` (an iteration was requested; hold
 until the robot stands at the task's start, e.g. after the simulator's reset), ``running``.
 An iteration ends ``ok`` after its last sample, or early as ``unstable`` (load-side error beyond
-``abort_error`` or the torque saturated for ``abort_saturation_time``), ``limit`` (a joint beyond
+``abort_error``, the torque saturated for ``abort_saturation_time``, or chatter: a sustained
+oscillation of the feedback torque, :mod:`flexbot_control.chatter`), ``limit`` (a joint beyond
 its position limit) or ``aborted`` (:meth:`abort`, e.g. on a timeout).
 
 Feedforward and the zero-order hold: the torque answered for sample k is held over
@@ -39,6 +40,8 @@ import numpy as np
 
 from flexbot_control.cascade import (TABLE_3_1_FINAL, TABLE_3_1_INITIAL, PPICascade,
                                      identification_gains, validate_gains)
+from flexbot_control.chatter import LEVEL as CHATTER_LEVEL
+from flexbot_control.chatter import ChatterDetector
 from flexbot_control.cost import iteration_metrics
 from flexbot_control.dob import DOBController
 from flexbot_control.dob_check import check_dob_admissible, q_bandwidth_hz
@@ -49,17 +52,41 @@ from flexbot_control.stability import check_gains_stable
 from flexbot_control.trajectory import Trajectory, from_dense
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
+_f1 = motor_reference      # F1; prepare_trajectory's argument of that name shadows it
 _max = np.maximum.reduce          # the ufunc reduction itself, without np.max's wrappers
 
 # Table 3.1 (sec 3.7) initial and final gains live in flexbot_control.cascade (re-exported here)
-__all__ = ['GAIN_PRESETS', 'JOINT_NAMES', 'LoadedTask', 'ServoCore', 'TABLE_3_1_FINAL',
-           'TABLE_3_1_INITIAL']
+__all__ = ['AddedFeedforward', 'GAIN_PRESETS', 'JOINT_NAMES', 'LoadedTask', 'MotorReference',
+           'ServoCore', 'TABLE_3_1_FINAL', 'TABLE_3_1_INITIAL']
 GAIN_PRESETS = {'table_3_1_initial': TABLE_3_1_INITIAL, 'table_3_1_final': TABLE_3_1_FINAL}
 
 
 @dataclass
+class MotorReference:
+    """A motor-side reference for some joints that replaces F1 = N theta_l,ref (e.g. the
+    theta*_d,m of eq 5.10, sec 5.3). ``joints``: joint names or indices (k of them);
+    ``position`` (T, k) [motor rad] per sample of the trajectory it goes with; ``velocity`` and
+    ``acceleration`` (T, k) [motor rad/s, rad/s^2], None = second-order central differences
+    (numpy.gradient) of the position. Validated by :meth:`ServoCore.prepare_trajectory`."""
+    joints: tuple
+    position: np.ndarray
+    velocity: np.ndarray | None = None
+    acceleration: np.ndarray | None = None
+
+
+@dataclass
+class AddedFeedforward:
+    """A feedforward torque added per sample to the computed one of some joints (e.g. learned by
+    ILC): ``joints`` (k names or indices), ``torque`` (T, k) [N m, motor side]."""
+    joints: tuple
+    torque: np.ndarray
+
+
+@dataclass
 class LoadedTask:
-    """A task ready to run: reference, motor reference (F1) and feedforward at the servo rate."""
+    """A task ready to run: reference, motor reference (F1) and feedforward at the servo rate.
+    ``traj`` is always the DESIRED load-side trajectory (the reference of the load-side errors);
+    with a :class:`MotorReference` theta_ref differs from N traj.q on its joints."""
     name: str
     traj: Trajectory
     theta_ref: np.ndarray          # (T, 6) motor rad
@@ -77,7 +104,7 @@ class ServoCore:
 
     def __init__(self, params, model, dt, gains=TABLE_3_1_INITIAL, w1=1.0, w2=0.3,
                  abort_error=0.2, abort_saturation_time=0.25, start_tolerance=0.02,
-                 deflection_compensation=False):
+                 deflection_compensation=False, chatter_level=CHATTER_LEVEL):
         self.params = params
         self.model = model
         self.data = model.createData()            # the loop's (hold feedforward)
@@ -89,6 +116,14 @@ class ServoCore:
         self.w1, self.w2 = float(w1), float(w2)
         self.abort_error = float(abort_error)
         self.abort_sat_samples = max(1, int(round(abort_saturation_time / self.dt)))
+        # chatter (sec 3.7): sustained oscillation of the feedback torque u - u_ff (the loop's
+        # own part: the feedforward and an identification excitation are left out), per
+        # flexbot_control.chatter; level in units of the torque limit, 0 = not watched
+        level = float(chatter_level)
+        if not np.isfinite(level) or level < 0:
+            raise ValueError(f'chatter_level must be finite and >= 0, got {chatter_level!r}')
+        self._chatter = ChatterDetector(self.torque_limit, self.dt, level) if level else None
+        self._fb = np.zeros(6)
         self.start_tolerance = float(start_tolerance)
         # F1 = N (q + tau_l / k_nominal) instead of N q for the tasks loaded from now on
         self.deflection_compensation = bool(deflection_compensation)
@@ -293,13 +328,108 @@ class ServoCore:
         self.task = task
         return task
 
-    def prepare_trajectory(self, traj: Trajectory, name='trajectory'):
+    def _joint_columns(self, what, joints, arr, T):
+        """(indices, (T, k) float array) of one servo input, validated (ValueError)."""
+        idx = []
+        for jn in joints:
+            if isinstance(jn, (int, np.integer)) and 0 <= int(jn) < 6:
+                idx.append(int(jn))
+            elif jn in JOINT_NAMES:
+                idx.append(JOINT_NAMES.index(jn))
+            else:
+                raise ValueError(f'{what}: unknown joint {jn!r}; valid: {list(JOINT_NAMES)}')
+        if not idx:
+            raise ValueError(f'{what}: no joints named')
+        if len(set(idx)) != len(idx):
+            raise ValueError(f'{what}: a joint is named twice ({list(joints)})')
+        try:
+            a = np.array(arr, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f'{what} must be numeric') from exc
+        if a.size != T * len(idx):
+            raise ValueError(f'{what} has {a.size} values, expected {T} samples x {len(idx)} '
+                             f'joints = {T * len(idx)}')
+        a = a.reshape(T, len(idx))
+        if not np.all(np.isfinite(a)):
+            i, c = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(f'{what} is not finite at sample {i}, {JOINT_NAMES[idx[c]]}')
+        return idx, a
+
+    def _motor_reference_columns(self, mref, T):
+        """Validated columns, position, velocity, acceleration of a MotorReference; its position
+        and velocity divided by N must lie within the joint limits (ValueError says by how
+        much)."""
+        if not isinstance(mref, MotorReference):
+            raise ValueError(f'motor_reference must be a MotorReference, got '
+                             f'{type(mref).__name__}')
+        idx, pos = self._joint_columns('motor reference', mref.joints, mref.position, T)
+        if T < 3 and (mref.velocity is None or mref.acceleration is None):
+            raise ValueError('a motor reference of fewer than 3 samples needs its velocity and '
+                             'acceleration')
+        vel = (np.gradient(pos, self.dt, axis=0, edge_order=2) if mref.velocity is None else
+               self._joint_columns('motor reference velocity', mref.joints, mref.velocity, T)[1])
+        acc = (np.gradient(vel, self.dt, axis=0, edge_order=2) if mref.acceleration is None
+               else self._joint_columns('motor reference acceleration', mref.joints,
+                                        mref.acceleration, T)[1])
+        N = self.N[idx]
+        p = self.params
+        lo = np.asarray(p.position_lower, float)[idx]
+        hi = np.asarray(p.position_upper, float)[idx]
+        vl = np.asarray(p.velocity_limit, float)[idx]
+        q, dq = pos / N, vel / N
+        over = np.maximum(q - hi, lo - q)
+        vover = np.abs(dq) - vl
+        problems = []
+        for c, jn in enumerate(idx):
+            i = int(np.argmax(over[:, c]))
+            if over[i, c] > 1e-9:
+                problems.append(f'{JOINT_NAMES[jn]} position {q[i, c]:.6f} rad leaves '
+                                f'[{lo[c]:.6f}, {hi[c]:.6f}] by {over[i, c]:.6f} rad at t='
+                                f'{i * self.dt:.4f} s')
+            i = int(np.argmax(vover[:, c]))
+            if vover[i, c] > 1e-9:
+                problems.append(f'{JOINT_NAMES[jn]} velocity |{dq[i, c]:.6f}| rad/s exceeds '
+                                f'{vl[c]:.6f} rad/s by {vover[i, c]:.6f} rad/s at t='
+                                f'{i * self.dt:.4f} s')
+        if problems:
+            raise ValueError('motor reference / N beyond the joint limits: '
+                             + '; '.join(problems))
+        return idx, pos, vel, acc
+
+    def prepare_trajectory(self, traj: Trajectory, name='trajectory', motor_reference=None,
+                           feedforward=None):
         """The prepare step of :meth:`load_trajectory`: the motor reference F1 = N q and the
-        RNE feedforward of the whole trajectory, as a :class:`LoadedTask`; changes nothing."""
+        RNE feedforward of the whole trajectory, as a :class:`LoadedTask`; changes nothing.
+
+        Servo inputs for shaping (sec 5.3-5.4), both validated here (ValueError, nothing
+        changes): ``motor_reference`` (:class:`MotorReference`) replaces F1 on its joints, and
+        the RNE feedforward is then computed from the modified trajectory (those joints at
+        theta*/N with its derivatives, the others at q); ``feedforward``
+        (:class:`AddedFeedforward`) is added per sample to the feedforward of its joints after
+        the hold-interval mean (a learned torque is applied as learned), |torque| <= the
+        torque limit. ``traj`` stays the desired load trajectory of the result's load errors."""
         self._check_task_loadable()
         if not isinstance(traj, Trajectory):
             raise ValueError(f'traj must be a flexbot_control.trajectory.Trajectory, got '
                              f'{type(traj).__name__}')
+        T = len(traj)
+        mref = None if motor_reference is None else self._motor_reference_columns(
+            motor_reference, T)
+        added = None
+        if feedforward is not None:
+            if not isinstance(feedforward, AddedFeedforward):
+                raise ValueError(f'feedforward must be an AddedFeedforward, got '
+                                 f'{type(feedforward).__name__}')
+            added = self._joint_columns('feedforward torque', feedforward.joints,
+                                        feedforward.torque, T)
+            lim = self.torque_limit[added[0]]
+            peak = np.max(np.abs(added[1]), axis=0)
+            if np.any(peak > lim):
+                c = int(np.argmax(peak - lim))
+                raise ValueError(f'feedforward torque of {JOINT_NAMES[added[0][c]]} reaches '
+                                 f'{peak[c]:.4g} N m, beyond its torque limit {lim[c]:.4g} N m')
+        if mref is not None:
+            return self._prepare_with_motor_reference(traj, name, mref, added)
         tau_l = load_torques(self.model, traj.q, traj.dq, traj.ddq, data=self._prep_data)
         if self.deflection_compensation:
             theta_ref, dtheta_ref = deflected_motor_reference(
@@ -308,16 +438,45 @@ class ServoCore:
             dq_m = dtheta_ref / self.N
             ddq_m = np.gradient(dq_m, self.dt, axis=0) if len(dq_m) > 1 else traj.ddq
         else:
-            theta_ref, dtheta_ref = motor_reference(traj.q, traj.dq, self.N)
+            theta_ref, dtheta_ref = _f1(traj.q, traj.dq, self.N)
             dq_m, ddq_m = traj.dq, traj.ddq
         u_ff = motor_torque_from_load(tau_l, dq_m, ddq_m, self.N, self.params.motor_inertia,
                                       self.params.motor_damping)
+        return self._loaded(name, traj, theta_ref, dtheta_ref, u_ff, added)
+
+    def _loaded(self, name, traj, theta_ref, dtheta_ref, u_ff, added, meta=None):
         # mean over the hold interval [t_k, t_k+1] (trapezoidal rule): see the module docstring
         u_ff[:-1] += u_ff[1:]
         u_ff[:-1] *= 0.5
+        if added is not None:                  # once here, never per sample
+            u_ff[:, added[0]] += added[1]
         return LoadedTask(name, traj, np.ascontiguousarray(theta_ref),
                           np.ascontiguousarray(dtheta_ref), np.ascontiguousarray(u_ff),
-                          np.zeros_like(u_ff))
+                          np.zeros_like(u_ff), meta=meta or {})
+
+    def _prepare_with_motor_reference(self, traj, name, mref, added):
+        """F1 replaced on the motor reference's joints; the RNE feedforward of the modified
+        trajectory (sec 5.3: "the resulting feedforward torques" follow from the reshaped
+        motor reference): those joints at theta*/N, dtheta*/N, ddtheta*/N."""
+        idx, pos, vel, acc = mref
+        q, dq, ddq = traj.q.copy(), traj.dq.copy(), traj.ddq.copy()
+        N = self.N[idx]
+        q[:, idx], dq[:, idx], ddq[:, idx] = pos / N, vel / N, acc / N
+        tau_l = load_torques(self.model, q, dq, ddq, data=self._prep_data)
+        if self.deflection_compensation:
+            theta_ref, dtheta_ref = deflected_motor_reference(
+                traj.q, traj.dq, tau_l, self.dt, self.N, self.params.joint_stiffness)
+            dq_m = dtheta_ref / self.N
+            ddq_m = np.gradient(dq_m, self.dt, axis=0) if len(dq_m) > 1 else traj.ddq.copy()
+        else:
+            theta_ref, dtheta_ref = _f1(traj.q, traj.dq, self.N)
+            dq_m, ddq_m = dq.copy(), ddq.copy()
+        theta_ref[:, idx], dtheta_ref[:, idx] = pos, vel
+        dq_m[:, idx], ddq_m[:, idx] = vel / N, acc / N
+        u_ff = motor_torque_from_load(tau_l, dq_m, ddq_m, self.N, self.params.motor_inertia,
+                                      self.params.motor_damping)
+        return self._loaded(name, traj, theta_ref, dtheta_ref, u_ff, added,
+                            meta={'motor_reference_joints': [JOINT_NAMES[j] for j in idx]})
 
     def _identification_task(self, spec):
         joint = spec.get('joint')
@@ -335,19 +494,36 @@ class ServoCore:
         except (TypeError, ValueError) as exc:
             raise ValueError(f'excitation amplitude must be a number, got '
                              f'{spec.get("amplitude")!r}') from exc
-        if not np.isfinite(amp) or amp <= 0 or amp > self.torque_limit[j]:
-            raise ValueError(f'excitation amplitude must be in (0, {self.torque_limit[j]:g}] '
-                             f'N m for {joint}, got {amp}')
+        amps = spec.get('amplitudes')                                  # sine-by-sine, per f
+        amps = np.asarray([] if amps is None else amps, dtype=float).reshape(-1)
+        if kind == 'sine_by_sine' and amps.size:
+            if amps.size != len(spec['frequencies']):
+                raise ValueError(f'amplitudes must be empty or one per frequency '
+                                 f'({len(spec["frequencies"])}), got {amps.size}')
+        else:
+            amps = np.array([amp])
+        lim = self.torque_limit[j]
+        if not np.all(np.isfinite(amps)) or np.any(amps <= 0) or np.any(amps > lim):
+            raise ValueError(f'excitation amplitude must be in (0, {lim:g}] N m for {joint}, '
+                             f'got {amps.tolist() if amps.size > 1 else amps[0]}')
         if kind == 'sweep':
             ex = sine_sweep(spec['f_start'], spec['f_end'], amp, spec['duration'], self.dt,
-                            'logarithmic' if spec.get('logarithmic') else 'linear')
+                            'logarithmic' if spec.get('logarithmic') else 'linear',
+                            fade=float(spec.get('fade') or 0.0))
         elif kind == 'sine_by_sine':
-            ex = sine_by_sine(spec['frequencies'], amp, self.dt, dwell=spec.get('dwell', 2.0),
-                              settle=spec.get('settle', 1.0))
+            ex = sine_by_sine(spec['frequencies'], amps if amps.size > 1 else amps[0], self.dt,
+                              dwell=spec.get('dwell', 2.0), settle=spec.get('settle', 1.0))
         else:
             raise ValueError(f"excitation type must be 'sweep' or 'sine_by_sine', got {kind!r}")
         T = len(ex.u)
         q0 = self.params.posture('identification')
+        if spec.get('posture') is not None and len(spec['posture']):
+            q0 = np.asarray(spec['posture'], dtype=float)
+            lo, hi = self.params.position_lower, self.params.position_upper
+            if q0.shape != (6,) or not np.all(np.isfinite(q0)) or np.any(q0 < lo) \
+                    or np.any(q0 > hi):
+                raise ValueError(f'excitation posture must be 6 finite load-side angles within '
+                                 f'the joint limits [rad], got {spec["posture"]!r}')
         q = np.tile(q0, (T, 1))
         traj = from_dense(q, self.dt)
         theta_ref, dtheta_ref = motor_reference(traj.q, traj.dq, self.N)
@@ -463,6 +639,15 @@ class ServoCore:
         task = self._run_task
         u = self.controller.update(task.theta_ref[i], task.dtheta_ref[i], theta, dtheta,
                                    task.u_ff[i], out=self._u)
+        chatter = self._chatter
+        if chatter is not None:
+            fb = self._fb
+            np.subtract(u, task.u_ff[i], out=fb)
+            if i == 0:
+                chatter.reset(fb)
+            chattering = chatter.update(fb)
+        else:
+            chattering = False
         rec_theta, rec_dtheta, rec_tau, rec_q = self._rec_rows
         rec_theta[i] = theta
         rec_dtheta[i] = dtheta
@@ -489,6 +674,9 @@ class ServoCore:
             j = int(np.nanargmax(e)) if np.isfinite(err) else 0
             self._finish('unstable', f'aborted at {i * self.dt:.3f} s: {JOINT_NAMES[j]} '
                          f'load-side error {err:.3g} rad exceeds {self.abort_error:g} rad')
+        elif chattering:
+            self._finish('unstable', f'aborted at {i * self.dt:.3f} s: '
+                         + chatter.message(JOINT_NAMES))
         elif _max(run) >= self.abort_sat_samples:
             j = int(np.argmax(run))
             self._finish('unstable', f'aborted at {i * self.dt:.3f} s: {JOINT_NAMES[j]} torque '

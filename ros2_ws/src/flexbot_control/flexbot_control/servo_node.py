@@ -29,7 +29,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
 from flexbot_control.cascade import validate_gains
-from flexbot_control.servo_core import GAIN_PRESETS, JOINT_NAMES, ServoCore
+from flexbot_control.servo_core import (GAIN_PRESETS, JOINT_NAMES, AddedFeedforward,
+                                        MotorReference, ServoCore)
 from flexbot_control.tasks import make_task
 from flexbot_control.trajectory import from_dense, from_joint_trajectory_msg
 from flexbot_description.model import build_model
@@ -74,6 +75,10 @@ class ServoLoop(Node):
                                      '(motor error / N) exceeds this [rad]', read_only=True))
         dp('abort_saturation_time', 0.25, _desc('abort as unstable when a torque stays saturated '
                                                 'this long [s]', read_only=True))
+        dp('chatter_level', 0.01, _desc(
+            'abort as unstable when the feedback torque (u - u_ff) of a joint chatters: the RMS '
+            'of its first difference over 10 ms blocks above this fraction of the torque limit '
+            'for 0.1 s (flexbot_control.chatter); 0 = not watched', read_only=True))
         dp('deflection_compensation', False, _desc(
             'motor reference F1 = N (q_ref + tau_l,ref / k_nominal) instead of N q_ref (eq 5.7): '
             'the reducer spring then holds the load on the reference instead of letting it sag '
@@ -102,7 +107,8 @@ class ServoLoop(Node):
                               w1=gp('w1').value, w2=gp('w2').value,
                               abort_error=gp('abort_error').value,
                               abort_saturation_time=gp('abort_saturation_time').value,
-                              deflection_compensation=gp('deflection_compensation').value)
+                              deflection_compensation=gp('deflection_compensation').value,
+                              chatter_level=gp('chatter_level').value)
         self.lock = threading.Lock()
         self.finished = threading.Event()
         self.samples = 0
@@ -348,11 +354,17 @@ class ServoSupervisor(Node):
             else:
                 traj = from_joint_trajectory_msg(request.trajectory, self.loop.dt, **limits)
                 name = 'trajectory'
+            mref, added = self._servo_inputs(request)
             with self.config_lock:       # feedforward of the whole task outside the loop's lock
                 core.deflection_compensation = bool(
                     self.loop.get_parameter('deflection_compensation').value)
-                task = core.prepare_trajectory(traj, name)
+                task = core.prepare_trajectory(traj, name, motor_reference=mref,
+                                               feedforward=added)
                 self._install(core.install_task, task)
+            if mref is not None or added is not None:
+                name += (' with ' + ' and '.join(
+                    w for w, x in (('motor reference', mref), ('added feedforward', added))
+                    if x is not None))
         except ValueError as exc:
             response.success, response.message = False, f'trajectory refused: {exc}'
             self.get_logger().warn(response.message)
@@ -365,6 +377,23 @@ class ServoSupervisor(Node):
         self.get_logger().info(response.message)
         return response
 
+    @staticmethod
+    def _servo_inputs(request):
+        """The optional motor reference and added feedforward of a SetTrajectory request as the
+        core's MotorReference / AddedFeedforward (validated by prepare_trajectory)."""
+        mref = added = None
+        if request.motor_reference_joints or len(request.motor_reference):
+            mref = MotorReference(tuple(request.motor_reference_joints),
+                                  np.asarray(request.motor_reference, dtype=float),
+                                  np.asarray(request.motor_reference_velocity, dtype=float)
+                                  if len(request.motor_reference_velocity) else None,
+                                  np.asarray(request.motor_reference_acceleration, dtype=float)
+                                  if len(request.motor_reference_acceleration) else None)
+        if request.feedforward_joints or len(request.feedforward_torque):
+            added = AddedFeedforward(tuple(request.feedforward_joints),
+                                     np.asarray(request.feedforward_torque, dtype=float))
+        return mref, added
+
     def on_set_mode(self, request, response):
         try:
             ex = request.excitation
@@ -374,7 +403,9 @@ class ServoSupervisor(Node):
                               'f_start': ex.f_start, 'f_end': ex.f_end,
                               'duration': ex.duration, 'logarithmic': ex.logarithmic,
                               'frequencies': list(ex.frequencies),
-                              'dwell': ex.dwell or 2.0, 'settle': ex.settle or 1.0}
+                              'dwell': ex.dwell or 2.0, 'settle': ex.settle or 1.0,
+                              'fade': ex.fade, 'amplitudes': list(ex.amplitudes),
+                              'posture': list(ex.posture)}
             tuned = None
             if request.mode == 'dob' and request.tuned_gains:
                 tuned, _ = self._merge_gains(request.tuned_gains)

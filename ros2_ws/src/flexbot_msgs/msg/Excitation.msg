@@ -23,3 +23,11 @@ float64[] frequencies
 float64 dwell
 # Sine-by-sine: pause between frequencies [s].
 float64 settle
+# Sweep: raised-cosine fade in and out over the first and last `fade` seconds [s]; 0 = none.
+float64 fade
+# Sine-by-sine: torque amplitude per frequency [N*m], one per entry of frequencies; empty =
+# `amplitude` for every frequency.
+float64[] amplitudes
+# Load-side posture held during the experiment [rad], joint_1 ... joint_6 (6 values); empty =
+# the parameter file's 'identification' posture.
+float64[] posture
