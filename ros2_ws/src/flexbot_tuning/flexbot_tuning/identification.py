@@ -1,0 +1,617 @@
+"""Identification of one joint, experiment -> estimate -> fit (dissertation sec 2.5, sec 5.3).
+
+The functional core of the identifier node (flexbot_tuning.identifier_node); no rclpy.  The node
+validates a goal with :func:`make_spec`, runs the blocks of :func:`plan_blocks` through the
+servo (set_mode identification + run_iteration, or for the step method set_trajectory +
+run_iteration in pid mode), turns each finished iteration into a :class:`Record` and hands the
+records to :func:`identify`.  Offline (identification_bag.py) the records come from an MCAP file
+instead; the same :func:`identify` then gives the same result, because it reads only what a
+record holds: the injected torque, the encoders, the gains the servo reported and the time base.
+
+**Postures** (the role of Fig 2.8, which the text does not show): every joint is identified at
+the parameter file's 'identification' posture [0, 0.6, 0.6, 0, -pi/2, 0] (upper arm 0.6 rad
+forward, forearm level, tool pointing down).  Diagonal of the nominal mass matrix there, with
+the 2 kg payload [kg m^2]: J1 48.8 (home 17.1, arm stretched to q2 = 1.0, q3 = 0.3: 72.0),
+J2 63.6 (home 54.5, the largest reachable about 66), J3 9.2 (10.2 with the wrist straight),
+J4 0.177 (the largest: J5 = -90 deg puts the wrist and payload off the J4 axis; 0.109 at zero),
+J5 0.0905 and J6 0.0068 (constant).  So each joint sees a large load inertia of a working
+posture (J1 2.8x its home value, like a robot reaching over a table), J2 and J3 carry gravity
+(the reducers are preloaded, as in operation: no backlash crossing), and the tool pointing down
+leaves J5 and J6 without a gravity torque.  J1 is not taken at full reach because J2's gravity
+torque would grow from 419 to 573 N m for 48 % more J1 inertia.  A goal may name another
+posture (parameter-file name or six angles); the servo then holds that one
+(flexbot_msgs/Excitation.posture).
+
+**Sweep in blocks**: the dissertation's sweep is one 1-100 Hz chirp over 180 s.  Here it runs as
+consecutive servo iterations ("blocks", default about 15 s each) that together sweep the band at
+the same logarithmic rate: block i sweeps its share [f_i, f_i+1] at full amplitude, extended by
+a raised-cosine fade of ``fade`` seconds at both ends (the sweep continues at the same rate
+through the fades, so the neighbours' full-amplitude parts cover each fade).  Why: (1) J1 runs
+with K_p = K_v = 0 (Table 2.1) and drifts: with 4 N m its position wanders by 0.1 rad in 20 s
+and a 180 s chirp would hit the servo's 0.2 rad abort; every block starts from the servo's
+reset at the posture.  (2) Feedback and cancel per block (the action's contract), and the
+signals of one block (about 10 MB) instead of 160 MB in one service response.  Each block's FRF
+is the H1 estimate of its own record (flexbot_tuning.frf.h1_frf) kept inside the block's
+full-amplitude band, which is read back from the record's excitation (the envelope and
+instantaneous frequency of its analytic signal), so a recorded run gives the same bands.
+
+**Closed loop -> open loop** (eqs 2.13-2.20): G_cl = u_ref -> encoder velocity (the
+backward-difference velocity the servo uses), C(z) the sampled cascade with the gains the
+servo REPORTED for the iteration (IterationResult.gains: the controller actually running),
+closed_loop.open_loop(output='velocity_bd') and frf.sampled_to_continuous remove the loop, the
+difference and the hold: the continuous u -> dtheta_m of eq 2.7.
+
+**Fits**: J1-J3 eq 2.7 (fitting.fit_two_mass, N from the nominal model, band default 2-30 Hz,
+weights |H| / std of the estimate, bins below coherence 0.8 dropped); J4-J6 the damped inertia
+of eq 3.17 (fitting.fit_damped_inertia, 1-8 Hz) with the frequency up to which it holds.
+
+**Step** (sec 5.3): the motor-side step of sec 5.4 (0.2 rad on the joint in ``rise`` s, hold
+``hold`` s, back) in pid mode; flexbot_tuning.step_id on the free decay during the hold, from two
+sources: the load-side ground truth (IterationSignals.load_position) and the IMU (the tool's
+specific force projected on the direction the joint moves the tool0 origin, from the nominal
+kinematics at the held posture: the tangential acceleration r ddq_j), J_l from the nominal
+model at the posture.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal as sps
+
+from flexbot_tuning import closed_loop, fitting, frf, step_id
+
+__all__ = ['JOINT_NAMES', 'METHODS', 'DEFAULT_AMPLITUDE', 'STEP_AMPLITUDE', 'Spec', 'Block',
+           'Record', 'FrfEstimate', 'Result', 'make_spec', 'plan_blocks', 'default_frequencies',
+           'estimate_frf', 'fit_response', 'analyse_step', 'identify', 'step_points',
+           'imu_direction', 'check_record']
+
+JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
+METHODS = ('sweep', 'sine_by_sine', 'step')
+FLEXIBLE = (0, 1, 2)               # J1-J3: eq 2.7; J4-J6: eq 3.17
+# Default torque amplitudes [N m, motor side]: 10 % of the torque limit for J1-J3 (about 16x
+# the motor's Coulomb friction of 0.25 N m incl. the load side's 15 N m / N: the friction's
+# equivalent damping 4 F_c / (pi V) then adds a few degrees of phase instead of 25-40), 10 %
+# for J4-J6.
+DEFAULT_AMPLITUDE = (4.0, 4.0, 2.0, 0.5, 0.5, 0.25)
+STEP_AMPLITUDE = 0.2               # rad, load side (sec 5.4)
+DEFAULT_SWEEP = {'f_start': 1.0, 'f_end': 100.0, 'duration': 180.0}
+DEFAULT_DWELL = 2.0
+DEFAULT_SETTLE = 1.0
+DEFAULT_BLOCK = 15.0               # s of sweep per servo iteration
+DEFAULT_FADE = 0.5                 # s of raised-cosine fade at each end of a block
+DEFAULT_RESOLUTION = 0.2           # Hz, Welch bins of the sweep's H1 estimate (5 s segments)
+MIN_COHERENCE = 0.8
+TWO_MASS_BAND = (2.0, 30.0)
+INERTIA_BAND = (1.0, 8.0)
+
+
+def default_frequencies(f_start=1.5, f_end=40.0, count=24):
+    """The default sine-by-sine frequencies [Hz]: ``count`` points spaced logarithmically."""
+    return [float(f'{f:.3g}') for f in np.geomspace(f_start, f_end, count)]
+
+
+# ----------------------------------------------------------------------------------- the goal
+@dataclass
+class Spec:
+    """A validated goal.  posture: (6,) load side [rad]; amplitude [N m]; band (f_lo, f_hi)
+    [Hz] of the analysis; the rest as in flexbot_msgs/action/Identify."""
+    joint: str
+    method: str
+    amplitude: float
+    f_start: float
+    f_end: float
+    duration: float
+    frequencies: list
+    dwell: float
+    settle: float
+    posture: np.ndarray
+    posture_name: str
+    block_duration: float = DEFAULT_BLOCK
+    fade: float = DEFAULT_FADE
+
+    @property
+    def j(self) -> int:
+        return JOINT_NAMES.index(self.joint)
+
+
+def _num(name, v):
+    try:
+        v = float(v)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{name} must be a number, got {v!r}') from exc
+    if not math.isfinite(v):
+        raise ValueError(f'{name} must be finite, got {v!r}')
+    return v
+
+
+def make_spec(goal: dict, params, dt: float, block_duration: float = DEFAULT_BLOCK,
+              fade: float = DEFAULT_FADE) -> Spec:
+    """Validate a goal (a dict with the fields of Identify.Goal; missing or 0 = default) against
+    the nominal ``params`` (torque and position limits, postures) and the servo period ``dt``.
+    Raises ValueError naming the field and the allowed range; changes nothing."""
+    joint = goal.get('joint', '')
+    if joint not in JOINT_NAMES:
+        raise ValueError(f'unknown joint {joint!r}; valid: {", ".join(JOINT_NAMES)}')
+    j = JOINT_NAMES.index(joint)
+    method = goal.get('method') or 'sweep'
+    if method not in METHODS:
+        raise ValueError(f'unknown method {method!r}; valid: {", ".join(METHODS)}')
+    lim = float(params.torque_limit[j])
+    amp = _num('amplitude', goal.get('amplitude', 0.0) or 0.0)
+    if method == 'step':
+        amp = amp or STEP_AMPLITUDE
+        if not 0 < amp <= 0.5:
+            raise ValueError(f'step amplitude must be in (0, 0.5] rad (load side), got {amp}')
+    else:
+        amp = amp or DEFAULT_AMPLITUDE[j]
+        if amp < 0 or amp > lim:
+            raise ValueError(f'amplitude {amp:g} N m is beyond the torque limit of {joint} '
+                             f'({lim:g} N m); allowed (0, {lim:g}]')
+    nyq4 = 0.25 / dt
+    f0 = _num('f_start', goal.get('f_start', 0.0) or DEFAULT_SWEEP['f_start'])
+    f1 = _num('f_end', goal.get('f_end', 0.0) or DEFAULT_SWEEP['f_end'])
+    duration = goal.get('duration', 0.0)
+    duration = DEFAULT_SWEEP['duration'] if duration == 0 else _num('duration', duration)
+    dwell = goal.get('dwell', 0.0)
+    dwell = DEFAULT_DWELL if dwell == 0 else _num('dwell', dwell)
+    settle = _num('settle', goal.get('settle', 0.0) or 0.0) or DEFAULT_SETTLE
+    freqs = [float(f) for f in (goal.get('frequencies') or [])]
+    if method == 'sweep':
+        if f0 <= 0 or f1 <= 0:
+            raise ValueError(f'f_start and f_end must be > 0 Hz, got {f0:g}, {f1:g}')
+        if f0 >= f1:
+            raise ValueError(f'f_start ({f0:g} Hz) must be below f_end ({f1:g} Hz)')
+        if f1 > nyq4:
+            raise ValueError(f'f_end {f1:g} Hz is above a quarter of the sample rate '
+                             f'({nyq4:g} Hz at {1 / dt:g} Hz): the hold and the backward '
+                             'difference distort the record there')
+        if duration <= 0:
+            raise ValueError(f'duration must be > 0 s, got {duration:g}')
+        if duration < 2.0:
+            raise ValueError(f'duration {duration:g} s is too short for a sweep (>= 2 s)')
+    if method == 'sine_by_sine':
+        if not freqs:
+            raise ValueError('the frequency list is empty: give at least one frequency [Hz] '
+                             f'(e.g. the default set {default_frequencies()[:3]} ...)')
+        bad = [f for f in freqs if not (math.isfinite(f) and 0 < f <= nyq4)]
+        if bad:
+            raise ValueError(f'frequencies must be in (0, {nyq4:g}] Hz (a quarter of the sample '
+                             f'rate), got {bad}')
+        if dwell <= 0:
+            raise ValueError(f'dwell must be > 0 s, got {dwell:g}')
+    if settle < 0:
+        raise ValueError(f'settle must be >= 0 s, got {settle:g}')
+    # posture
+    name = goal.get('posture') or ''
+    pos = list(goal.get('posture_positions') or [])
+    if name:
+        q = params.posture(name)                  # ValueError for an unknown name
+    elif pos:
+        q = np.asarray(pos, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise ValueError(f'posture_positions must be 6 finite angles [rad], got {pos}')
+        name = 'explicit'
+    else:
+        name = 'identification'
+        q = params.posture(name)
+    lo, hi = np.asarray(params.position_lower), np.asarray(params.position_upper)
+    if np.any(q < lo) or np.any(q > hi):
+        raise ValueError(f'posture {np.round(q, 4).tolist()} is outside the joint limits')
+    if method == 'step' and not (lo[j] <= q[j] + amp <= hi[j] or lo[j] <= q[j] - amp <= hi[j]):
+        raise ValueError(f'a {amp:g} rad step of {joint} from {q[j]:g} rad leaves its limits')
+    return Spec(joint, method, amp, f0, f1, duration, freqs, dwell, settle, q, name,
+                float(block_duration), float(fade))
+
+
+# --------------------------------------------------------------------------------- the blocks
+@dataclass
+class Block:
+    """One servo iteration of the experiment: ``excitation`` (the fields of
+    flexbot_msgs/Excitation, for set_mode identification) or ``trajectory`` (step: times and
+    positions for set_trajectory); ``f_report`` the frequency for the feedback [Hz]."""
+    index: int
+    count: int
+    excitation: dict | None
+    trajectory: dict | None
+    f_report: float
+    duration: float
+
+
+def plan_blocks(spec: Spec, dt: float) -> list:
+    """The servo iterations of the experiment (module docstring: sweep in blocks; sine by sine:
+    one iteration per frequency; step: one iteration)."""
+    q = [float(x) for x in spec.posture]
+    base = {'joint': spec.joint, 'amplitude': spec.amplitude, 'posture': q}
+    if spec.method == 'step':
+        t, pos = step_points(spec.posture, spec.j, spec.amplitude, spec.settle)
+        return [Block(1, 1, None, {'time': t, 'positions': pos}, 0.0, float(t[-1]))]
+    if spec.method == 'sine_by_sine':
+        out = []
+        n = len(spec.frequencies)
+        for i, f in enumerate(spec.frequencies):
+            ex = dict(base, type='sine_by_sine', frequencies=[f], dwell=spec.dwell,
+                      settle=spec.settle)
+            periods = max(10, math.ceil(spec.dwell * f - 1e-9)) + math.ceil(spec.settle * f)
+            out.append(Block(i + 1, n, ex, None, f, periods / f + 0.5))
+        return out
+    # sweep: logarithmic, in blocks at the rate of the whole sweep
+    rate = math.log(spec.f_end / spec.f_start) / spec.duration      # ln(f) per second
+    n = max(1, int(math.ceil(spec.duration / spec.block_duration - 1e-9)))
+    edges = spec.f_start * np.exp(rate * spec.duration * np.arange(n + 1) / n)
+    fade = min(spec.fade, 0.25 * spec.duration / n)
+    out = []
+    for i in range(n):
+        fa = float(edges[i] * math.exp(-rate * fade))
+        fb = float(min(edges[i + 1] * math.exp(rate * fade), 0.45 / dt))
+        dur = math.log(fb / fa) / rate
+        ex = dict(base, type='sweep', f_start=fa, f_end=fb, duration=dur, logarithmic=True,
+                  fade=fade)
+        out.append(Block(i + 1, n, ex, None, float(edges[i + 1]), dur))
+    return out
+
+
+def step_points(q0, j, amplitude, settle=DEFAULT_SETTLE, rise=0.3, hold=1.0):
+    """The step of sec 5.4 as JointTrajectory points (time [s], positions (K, 6) [rad]) with
+    zero velocity and acceleration at every point (the servo's quintic Hermite: a minimum-jerk
+    move between them): 0.2 rad on joint j in ``rise`` s, hold ``hold`` s, back, and ``settle`` s
+    at rest.  The direction keeps the joint inside its limits (the caller checked one does)."""
+    q0 = np.asarray(q0, dtype=float)
+    d = np.zeros(6)
+    d[j] = amplitude
+    t = np.array([0.0, rise, rise + hold, 2 * rise + hold, 2 * rise + hold + max(settle, 0.5)])
+    pos = np.array([q0, q0 + d, q0 + d, q0, q0])
+    return t, pos
+
+
+# -------------------------------------------------------------------------------- the records
+@dataclass
+class Record:
+    """One finished servo iteration: ``task`` (e.g. 'identification:joint_1', 'trajectory'),
+    ``status``, ``dt`` [s], the gains reported for it (kp, kv, ki arrays of 6) and its signals
+    (arrays samples x 6: excitation, motor_position, motor_velocity, load_position,
+    load_position_ref; time (n,) from the start), ``start_time`` [s] of its first sample, and
+    optionally the IMU over its window: imu_t (m,) [s, same clock], imu_acc (m, 3) [m/s^2]."""
+    task: str
+    status: str
+    dt: float
+    gains: dict
+    signals: dict
+    start_time: float = 0.0
+    imu_t: np.ndarray | None = None
+    imu_acc: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+
+def check_record(rec: Record, what='record'):
+    """ValueError unless the record's signals are complete: uniform time base, every signal
+    with as many rows as samples, finite motor signals (a gap or a truncated message)."""
+    s = rec.signals
+    t = np.asarray(s.get('time', []), dtype=float)
+    if t.size < 16:
+        raise ValueError(f'{what}: only {t.size} samples')
+    d = np.diff(t)
+    if np.any(np.abs(d - rec.dt) > 1e-3 * rec.dt):
+        k = int(np.argmax(np.abs(d - rec.dt)))
+        raise ValueError(f'{what}: the samples have a gap of {d[k]:.6g} s at {t[k]:.4f} s '
+                         f'(sample time {rec.dt:g} s)')
+    for k in ('excitation', 'motor_position', 'motor_velocity'):
+        a = s.get(k)
+        if a is None or np.shape(a)[0] != t.size:
+            raise ValueError(f'{what}: signal {k} missing or not {t.size} samples long')
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f'{what}: signal {k} has non-finite samples')
+
+
+# -------------------------------------------------------------------------------- estimation
+@dataclass
+class FrfEstimate:
+    """Closed-loop u_ref -> encoder velocity (G_cl, sampled), the open-loop u -> dtheta_m (G,
+    continuous), coherence (sweep) or 1 - 10^(-snr/10) (sine by sine), the standard error of
+    G_cl, per point; method 'sweep' or 'sine_by_sine'."""
+    f: np.ndarray
+    G_cl: np.ndarray
+    G: np.ndarray
+    coherence: np.ndarray
+    std: np.ndarray
+    method: str
+    blocks: list = field(default_factory=list)
+
+
+def _excited_band(u, dt, level=0.9):
+    """The full-amplitude band of a chirp: the instantaneous frequency (derivative of the analytic
+    signal's phase) where its envelope is within ``level`` of the maximum [Hz]."""
+    z = sps.hilbert(u)
+    env = np.abs(z)
+    finst = np.diff(np.unwrap(np.angle(z))) / (2 * np.pi * dt)
+    full = env[1:] >= level * env.max()
+    n = finst.size
+    full[: n // 50] = False                  # the analytic signal's own end effects
+    full[n - n // 50:] = False
+    if np.count_nonzero(full) < 16:
+        raise ValueError('the excitation has no full-amplitude part')
+    f = finst[full]
+    return float(np.percentile(f, 1)), float(np.percentile(f, 99))
+
+
+def _runs(u, min_gap):
+    """(start, stop) sample ranges where u is not identically zero, separated by at least
+    ``min_gap`` zero samples."""
+    nz = u != 0
+    if not np.any(nz):
+        return []
+    idx = np.flatnonzero(nz)
+    breaks = np.flatnonzero(np.diff(idx) > min_gap)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    stops = np.concatenate([idx[breaks] + 1, [idx[-1] + 1]])
+    return list(zip(starts.tolist(), stops.tolist()))
+
+
+def _tone_frequency(u, dt):
+    """Frequency [Hz] of a pure tone record: zero-padded FFT peak refined by a parabola."""
+    n = u.size
+    nfft = 8 * int(2 ** math.ceil(math.log2(n)))
+    spec = np.abs(np.fft.rfft(u * np.hanning(n), nfft))
+    k = int(np.argmax(spec[1:])) + 1
+    if 1 <= k < spec.size - 1:
+        a, b, c = np.log(spec[k - 1:k + 2] + 1e-300)
+        k = k + 0.5 * (a - c) / (a - 2 * b + c)
+    return k / (nfft * dt)
+
+
+def _controller(rec: Record, j, f):
+    g = rec.gains
+    return closed_loop.controller_frf(f, float(g['kp'][j]), float(g['kv'][j]),
+                                      float(g['ki'][j]), rec.dt)
+
+
+def _to_open_loop(f, G_cl, C, dt):
+    P = closed_loop.open_loop(f, G_cl, C, dt, output='velocity_bd')
+    return frf.sampled_to_continuous(f, P, dt, output='velocity_bd')
+
+
+def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAULT_SETTLE,
+                 frequencies=None, min_gap=20) -> FrfEstimate:
+    """The FRF of joint ``j`` from the identification records (module docstring).  Sweep: the
+    H1 estimate of each block inside its full-amplitude band; sine by sine: each tone (a run of
+    non-zero excitation) analysed by frf.sine_by_sine_frf over its whole periods after
+    ``settle`` s, at its frequency (``frequencies`` when they match the tones in number, else
+    read from the excitation)."""
+    if not records:
+        raise ValueError('no identification iteration to estimate from')
+    fs, gcl, coh, std, blocks = [], [], [], [], []
+    tones = []
+    for r in records:
+        u = np.asarray(r.signals['excitation'])[:, j]
+        v = np.asarray(r.signals['motor_velocity'])[:, j]
+        dt = r.dt
+        if method == 'sweep':
+            lo, hi = _excited_band(u, dt)
+            nper = int(round(1.0 / (resolution * dt)))
+            nper = min(nper, u.size // 2)
+            F = frf.h1_frf(u, v, dt, nperseg=nper, band=(lo, hi))
+            blocks.append({'band': (lo, hi), 'n_points': int(F.f.size)})
+            fs.append(F.f)
+            gcl.append(F.H)
+            coh.append(F.coherence)
+            std.append(F.std)
+        else:
+            for a, b in _runs(u, min_gap):
+                tones.append((r, a, b))
+    if method == 'sweep':
+        # neighbours overlap by their fades: each block keeps the bins below the next one's
+        order = np.argsort([b['band'][0] for b in blocks])
+        keep_f, keep = [], []
+        for n, i in enumerate(order):
+            nxt = blocks[order[n + 1]]['band'][0] if n + 1 < len(order) else np.inf
+            m = fs[i] < nxt
+            keep.append((fs[i][m], gcl[i][m], coh[i][m], std[i][m]))
+        f = np.concatenate([k[0] for k in keep])
+        G_cl = np.concatenate([k[1] for k in keep])
+        c = np.concatenate([k[2] for k in keep])
+        s = np.concatenate([k[3] for k in keep])
+    else:
+        if not tones:
+            raise ValueError('the records hold no excitation tone')
+        use_given = frequencies is not None and len(frequencies) == len(tones)
+        f_l, g_l, c_l, s_l = [], [], [], []
+        for k, (r, a, b) in enumerate(tones):
+            u = np.asarray(r.signals['excitation'])[a:b, j]
+            ft = float(frequencies[k]) if use_given else _tone_frequency(u, r.dt)
+            per = 1.0 / (ft * r.dt)                      # samples per period
+            n_set = int(round(math.ceil(settle * ft - 1e-9) * per))
+            n_dw = int(math.floor((b - a - n_set) / per + 1e-6))
+            if n_dw < 2:
+                raise ValueError(f'the tone at {ft:.3g} Hz is shorter than its settle time '
+                                 f'plus two periods')
+            start = a + n_set
+            stop = a + int(round((math.ceil(settle * ft - 1e-9) + n_dw) * per))
+            seg = {'freq_hz': [ft], 'start': np.array([start]), 'stop': np.array([stop])}
+            v = np.asarray(r.signals['motor_velocity'])[:, j]
+            u_all = np.asarray(r.signals['excitation'])[:, j]
+            F = frf.sine_by_sine_frf(u_all, v, r.dt, seg)
+            f_l.append(ft)
+            g_l.append(F.H[0])
+            c_l.append(1.0 - 10 ** (-F.snr_db[0] / 10))
+            s_l.append(F.std[0])
+            blocks.append({'frequency': ft, 'snr_db': float(F.snr_db[0])})
+        o = np.argsort(f_l)
+        f, G_cl = np.asarray(f_l)[o], np.asarray(g_l)[o]
+        c, s = np.asarray(c_l)[o], np.asarray(s_l)[o]
+    rec0 = records[0]
+    C = _controller(rec0, j, f)
+    G = _to_open_loop(f, G_cl, C, rec0.dt)
+    return FrfEstimate(f, G_cl, G, np.clip(c, 0, 1), s, method, blocks)
+
+
+@dataclass
+class Result:
+    """What the action returns (flexbot_msgs/action/Identify.Result), without ROS types."""
+    joint: str
+    method: str
+    frequencies: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    closed_loop: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
+    open_loop: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
+    coherence: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    model_name: str = ''
+    parameter_names: list = field(default_factory=list)
+    parameter_values: list = field(default_factory=list)
+    parameter_units: list = field(default_factory=list)
+    fit_residual: float = float('nan')
+    resonance: list = field(default_factory=list)
+    antiresonance: list = field(default_factory=list)
+    k_j: float = float('nan')
+    d_j: float = float('nan')
+    zeta: float = float('nan')
+    omega_d: float = float('nan')
+    fit: object = None
+    step: dict = field(default_factory=dict)
+    estimate: FrfEstimate | None = None
+    message: str = ''
+
+    def parameter(self, name):
+        return self.parameter_values[self.parameter_names.index(name)]
+
+
+def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE):
+    """Eq 2.7 (J1-J3) or eq 3.17 (J4-J6) fitted to the open-loop estimate: returns
+    (model_name, names, values, units, residual [dB], resonances, antiresonances, fit)."""
+    f, G = est.f, est.G
+    good = (est.coherence >= min_coherence) & np.isfinite(G) & (G != 0)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        rel = np.abs(est.std) / np.abs(est.G_cl)
+    w = np.where(good & np.isfinite(rel) & (rel > 0), 1.0 / np.maximum(rel, 1e-3), 0.0)
+    if est.method == 'sine_by_sine':
+        w = np.where(good, 1.0, 0.0)           # few points: equal weights
+    if j in FLEXIBLE:
+        b = band or TWO_MASS_BAND
+        fit = fitting.fit_two_mass(f, np.where(good, G, 1.0), N, band=b, weights=w)
+        names = ['J_m', 'J_l', 'k_j', 'd_j', 'd_m', 'N', 'J_m+J_l/N^2']
+        values = [fit.Jm, fit.Jl, fit.kj, fit.dj, fit.dm, fit.N, fit.reduced_inertia]
+        units = ['kg*m^2', 'kg*m^2', 'N*m/rad', 'N*m*s/rad', 'N*m*s/rad', '1', 'kg*m^2']
+        return ('two_mass', names, values, units, fit.rms_db, [fit.f_resonance],
+                [fit.f_antiresonance], fit)
+    b = band or INERTIA_BAND
+    fit = fitting.fit_damped_inertia(f, np.where(good, G, 1.0), band=b, weights=w)
+    names = ['J', 'D', 'valid_up_to']
+    values = [fit.J, fit.D, fit.valid_up_to_hz]
+    units = ['kg*m^2', 'N*m*s/rad', 'Hz']
+    return ('damped_inertia', names, values, units, fit.rms_db, [], [], fit)
+
+
+def imu_direction(model, q, j, frame='tool0'):
+    """Unit vector, in the tool0 frame, of the acceleration of the tool0 origin per unit joint
+    acceleration of joint j (the linear part of the LOCAL frame Jacobian's column j) and its
+    length r [m] (the lever arm)."""
+    import pinocchio as pin
+    data = model.createData()
+    fid = model.getFrameId(frame)
+    J = pin.computeFrameJacobian(model, data, np.asarray(q, float), fid, pin.LOCAL)
+    col = np.asarray(J[:3, j]).reshape(3)
+    r = float(np.linalg.norm(col))
+    if r < 1e-3:
+        raise ValueError(f'joint {j + 1} barely moves the IMU at this posture (lever arm '
+                         f'{r:.2g} m): the IMU cannot see its oscillation')
+    return col / r, r
+
+
+def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
+    """Eqs 5.1-5.6 on the free decay of the step's hold (from the end of the rise to the start
+    of the return, read from the load-side reference): the ground truth, and the IMU when the
+    record has it (projected on ``direction``).  Returns {'position': StepIdResult,
+    'imu': StepIdResult or None, 'window': (t0, t1), 'imu_error': str}."""
+    s = rec.signals
+    t = np.asarray(s['time'], dtype=float)
+    qref = np.asarray(s['load_position_ref'])[:, j]
+    dq = np.abs(np.gradient(qref, rec.dt))
+    moving = dq > 1e-6 * max(dq.max(), 1e-12)
+    idx = np.flatnonzero(moving)
+    if idx.size == 0:
+        raise ValueError('the record holds no step of the joint (its reference does not move)')
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    if breaks.size == 0:
+        raise ValueError('the record holds no hold between the step and its return')
+    t0 = t[idx[breaks[0]]] + rec.dt
+    t1 = t[idx[breaks[0] + 1]] - rec.dt
+    q = np.asarray(s['load_position'])[:, j]
+    if not np.all(np.isfinite(q)):
+        raise ValueError('the record has no load-side ground truth for every sample')
+    out = {'window': (float(t0), float(t1)), 'imu': None, 'imu_error': '', 'record': rec}
+    out['position'] = step_id.identify_from_step(t, q, Jl, 'position', t_start=t0, t_end=t1)
+    if rec.imu_t is not None and direction is not None:
+        try:
+            ti = np.asarray(rec.imu_t, float) - rec.start_time
+            a = np.asarray(rec.imu_acc, float) @ np.asarray(direction, float)
+            out['imu_signal'] = a
+            out['imu'] = step_id.identify_from_step(ti, a, Jl, 'acceleration', t_start=t0,
+                                                    t_end=t1)
+        except ValueError as exc:
+            out['imu_error'] = str(exc)
+    return out
+
+
+def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_SETTLE,
+             frequencies=None, imu_dir=None, resolution=DEFAULT_RESOLUTION) -> Result:
+    """Everything from the records of one experiment (live or from a bag): estimate, CL->OL,
+    fit (sweep / sine by sine) or the log decrement (step).  ``N`` the gear ratio and ``Jl``
+    the load inertia (step) from the nominal model."""
+    j = JOINT_NAMES.index(spec_joint)
+    for i, r in enumerate(records):
+        check_record(r, f'iteration {i + 1}')
+    res = Result(spec_joint, method)
+    if method == 'step':
+        if len(records) != 1:
+            raise ValueError(f'the step method expects one iteration, got {len(records)}')
+        st = analyse_step(records[0], j, Jl, imu_dir)
+        p = st['position']
+        res.step = st
+        res.k_j, res.d_j, res.zeta, res.omega_d = p.kj, p.dj, p.zeta, p.omega_d
+        res.model_name = 'log_decrement'
+        names = ['k_j', 'd_j', 'zeta', 'omega_d', 'J_l']
+        vals = [p.kj, p.dj, p.zeta, p.omega_d, Jl]
+        units = ['N*m/rad', 'N*m*s/rad', '1', 'rad/s', 'kg*m^2']
+        if st['imu'] is not None:
+            im = st['imu']
+            names += ['k_j_imu', 'd_j_imu', 'zeta_imu', 'omega_d_imu']
+            vals += [im.kj, im.dj, im.zeta, im.omega_d]
+            units += ['N*m/rad', 'N*m*s/rad', '1', 'rad/s']
+        res.parameter_names, res.parameter_values, res.parameter_units = names, vals, units
+        res.fit_residual = p.rms_residual
+        res.resonance = [p.omega_n / (2 * np.pi)]
+        res.message = (f'{spec_joint} step: k_j {p.kj:.4g} N m/rad, d_j {p.dj:.4g} N m s/rad '
+                       f'(zeta {p.zeta:.4f}, f_d {p.f_d:.3f} Hz) from the load position' +
+                       (f'; IMU: k_j {st["imu"].kj:.4g}, d_j {st["imu"].dj:.4g}'
+                        if st['imu'] is not None else
+                        (f'; IMU: {st["imu_error"]}' if st['imu_error'] else '')))
+        return res
+    est = estimate_frf(records, j, method, resolution=resolution, settle=settle,
+                       frequencies=frequencies)
+    res.estimate = est
+    res.frequencies, res.closed_loop, res.open_loop = est.f, est.G_cl, est.G
+    res.coherence = est.coherence
+    (res.model_name, res.parameter_names, res.parameter_values, res.parameter_units,
+     res.fit_residual, res.resonance, res.antiresonance, res.fit) = fit_response(est, j, N,
+                                                                                 band)
+    if j in FLEXIBLE:
+        fit = res.fit
+        res.k_j, res.d_j = fit.kj, fit.dj
+        res.message = (f'{spec_joint} {method}: {est.f.size} points; eq 2.7 fit '
+                       f'{fit.band[0]:g}-{fit.band[1]:g} Hz: antiresonance '
+                       f'{fit.f_antiresonance:.3f} Hz, resonance {fit.f_resonance:.3f} Hz, '
+                       f'k_j {fit.kj:.4g} N m/rad, J_l {fit.Jl:.4g} kg m^2, residual '
+                       f'{fit.rms_db:.2f} dB RMS')
+    else:
+        fit = res.fit
+        res.message = (f'{spec_joint} {method}: {est.f.size} points; eq 3.17 fit: J '
+                       f'{fit.J:.4g} kg m^2, D {fit.D:.4g} N m s/rad, within 1 dB / 10 deg up '
+                       f'to {fit.valid_up_to_hz:.3g} Hz, residual {fit.rms_db:.2f} dB RMS')
+    return res
+
+
+def db(H):
+    return 20.0 * np.log10(np.abs(H))
+
+
+def deg(H):
+    return np.degrees(np.angle(H))

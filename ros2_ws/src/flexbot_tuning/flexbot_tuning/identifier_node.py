@@ -1,0 +1,474 @@
+"""`ros2 run flexbot_tuning identifier`: node `identifier`, action /flexbot/identification/identify.
+
+Thin shell around flexbot_tuning.identification (the experiment plan, the estimate, the fit)
+and identification_bag (the same from a recorded MCAP).  It drives the servo only through its
+services: /flexbot/servo/get_gains and set_gains (saved before, restored after), set_mode
+(identification with an Excitation per block; pid for the step), set_trajectory (the step),
+run_iteration (return_signals: each block's samples arrive in the response), and the recorder's
+/recorder/start and /recorder/stop (goal.record, and always for the step: the IMU is read back
+from the record, /flexbot/imu being recorded per sample).  The mode it found (from
+/flexbot/servo/status) is restored: pid as is; a DOB mode cannot be restored exactly (its C_t
+and Q are not published) and is reported.  The nominal model (flexbot_description) gives N and
+J_l; the simulator's truth is never read here.
+
+The action runs on a MultiThreadedExecutor in a ReentrantCallbackGroup (DESIGN.md sec 2); the
+execute callback is a plain function that waits on the service futures the other threads
+complete.  Feedback after every servo iteration; cancel stops after the current one and
+restores the servo; a bad goal ends with success false and the reason, nothing moved.
+"""
+import math
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+import rclpy.duration
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from flexbot_description.linearize import two_mass_parameters
+from flexbot_description.model import build_model
+from flexbot_description.params import load_robot_params
+from flexbot_msgs.action import Identify
+from flexbot_msgs.msg import Excitation, JointGains, ServoStatus
+from flexbot_msgs.srv import (GetGains, RunIteration, SetGains, SetMode, SetTrajectory,
+                              StartRecording, StopRecording)
+from flexbot_tuning import identification as idf
+from flexbot_tuning.identification_bag import gains_to_arrays, load_records, signals_to_arrays
+
+ACTION = '/flexbot/identification/identify'
+SERVO = '/flexbot/servo'
+
+
+def _desc(text, **kw):
+    return ParameterDescriptor(description=text, **kw)
+
+
+def goal_to_dict(goal):
+    return {'joint': goal.joint, 'method': goal.method, 'amplitude': goal.amplitude,
+            'f_start': goal.f_start, 'f_end': goal.f_end, 'duration': goal.duration,
+            'frequencies': list(goal.frequencies), 'dwell': goal.dwell, 'settle': goal.settle,
+            'posture': goal.posture, 'posture_positions': list(goal.posture_positions)}
+
+
+def _fill_result(result, res: idf.Result):
+    result.frequencies = [float(x) for x in res.frequencies]
+    result.closed_loop_magnitude = [float(x) for x in idf.db(res.closed_loop)]
+    result.closed_loop_phase = [float(x) for x in idf.deg(res.closed_loop)]
+    result.open_loop_magnitude = [float(x) for x in idf.db(res.open_loop)]
+    result.open_loop_phase = [float(x) for x in idf.deg(res.open_loop)]
+    result.coherence = [float(x) for x in res.coherence]
+    result.model_name = res.model_name
+    result.parameter_names = list(res.parameter_names)
+    result.parameter_values = [float(x) for x in res.parameter_values]
+    result.parameter_units = list(res.parameter_units)
+    result.fit_residual = float(res.fit_residual)
+    result.resonance = [float(x) for x in res.resonance]
+    result.antiresonance = [float(x) for x in res.antiresonance]
+    result.k_j, result.d_j = float(res.k_j), float(res.d_j)
+    result.zeta, result.omega_d = float(res.zeta), float(res.omega_d)
+
+
+class IdentifierNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__('identifier', **kwargs)
+        dp = self.declare_parameter
+        dp('params_file', '', _desc('nominal robot parameter file (default: '
+                                    'flexbot_description m16ib20_nominal.yaml)'))
+        dp('rate', 2000.0, _desc('servo sample rate [Hz] (validation of the band)'))
+        dp('block_duration', idf.DEFAULT_BLOCK, _desc('seconds of sweep per servo iteration'))
+        dp('fade', idf.DEFAULT_FADE, _desc('raised-cosine fade at each end of a sweep block [s]'))
+        dp('resolution', idf.DEFAULT_RESOLUTION, _desc('bin width of the sweep H1 [Hz]'))
+        dp('min_coherence', idf.MIN_COHERENCE, _desc('points below it are left out of the fit'))
+        dp('two_mass_band', list(idf.TWO_MASS_BAND), _desc('fit band of eq 2.7, J1-J3 [Hz]'))
+        dp('inertia_band', list(idf.INERTIA_BAND), _desc('fit band of eq 3.17, J4-J6 [Hz]'))
+        dp('record_dir', 'out/identification', _desc('where goal.record and the step\'s IMU '
+                                                     'record go'))
+        dp('service_timeout', 10.0, _desc('seconds to wait for a servo service'))
+        dp('iteration_timeout', 600.0, _desc('wall-clock limit of one servo iteration [s]'))
+        self.params = load_robot_params(self.get_parameter('params_file').value or None)
+        self.model = build_model(self.params)
+        self.dt = 1.0 / float(self.get_parameter('rate').value)
+        self.group = ReentrantCallbackGroup()
+        g = self.group
+        self.c = {
+            'get_gains': self.create_client(GetGains, f'{SERVO}/get_gains', callback_group=g),
+            'set_gains': self.create_client(SetGains, f'{SERVO}/set_gains', callback_group=g),
+            'set_mode': self.create_client(SetMode, f'{SERVO}/set_mode', callback_group=g),
+            'set_trajectory': self.create_client(SetTrajectory, f'{SERVO}/set_trajectory',
+                                                 callback_group=g),
+            'run_iteration': self.create_client(RunIteration, f'{SERVO}/run_iteration',
+                                                callback_group=g),
+            'rec_start': self.create_client(StartRecording, '/recorder/start',
+                                            callback_group=g),
+            'rec_stop': self.create_client(StopRecording, '/recorder/stop', callback_group=g),
+        }
+        self.status = None
+        self.create_subscription(ServoStatus, f'{SERVO}/status', self._on_status, 10,
+                                 callback_group=g)
+        self.busy = threading.Lock()
+        self.server = ActionServer(self, Identify, ACTION, self.execute,
+                                   goal_callback=self.on_goal,
+                                   cancel_callback=lambda _g: CancelResponse.ACCEPT,
+                                   callback_group=g)
+
+    def _on_status(self, msg):
+        self.status = msg
+
+    # ------------------------------------------------------------------ services
+    def _call(self, name, request, timeout=None):
+        """Call a service and wait (the other executor threads complete the future); None when
+        it is not available or does not answer in time."""
+        client = self.c[name]
+        timeout = float(self.get_parameter('service_timeout').value) if timeout is None \
+            else timeout
+        if not client.wait_for_service(timeout_sec=min(timeout, 10.0)):
+            return None
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout):
+            client.remove_pending_request(future)
+            return None
+        return future.result()
+
+    def on_goal(self, goal):
+        if self.busy.locked():
+            self.get_logger().warn('goal rejected: an identification is running')
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    # ------------------------------------------------------------------ action
+    def execute(self, handle):
+        result = Identify.Result()
+        if not self.busy.acquire(blocking=False):
+            handle.abort()
+            result.message = 'an identification is already running'
+            return result
+        try:
+            return self._execute(handle, result)
+        except Exception as exc:  # noqa: BLE001 - the node stays up and says why
+            self.get_logger().error(f'identification failed: {type(exc).__name__}: {exc}')
+            result.success = False
+            result.message = f'identification failed: {type(exc).__name__}: {exc}'
+            if handle.is_active:
+                handle.abort()
+            return result
+        finally:
+            self.busy.release()
+
+    def _config(self):
+        gp = self.get_parameter
+        return {'block': float(gp('block_duration').value), 'fade': float(gp('fade').value),
+                'resolution': float(gp('resolution').value),
+                'min_coherence': float(gp('min_coherence').value),
+                'two_mass_band': tuple(gp('two_mass_band').value),
+                'inertia_band': tuple(gp('inertia_band').value),
+                'record_dir': str(gp('record_dir').value),
+                'timeout': float(gp('iteration_timeout').value)}
+
+    def _fail(self, handle, result, message):
+        self.get_logger().warn(message)
+        result.success = False
+        result.message = message
+        handle.abort()
+        return result
+
+    def _execute(self, handle, result):
+        goal = handle.request
+        cfg = self._config()
+        if goal.from_bag:
+            return self._offline(handle, result, goal, cfg)
+        try:
+            spec = idf.make_spec(goal_to_dict(goal), self.params, self.dt, cfg['block'],
+                                 cfg['fade'])
+            blocks = idf.plan_blocks(spec, self.dt)
+            if goal.plot_dir:
+                os.makedirs(goal.plot_dir, exist_ok=True)
+        except (ValueError, OSError) as exc:
+            return self._fail(handle, result, f'goal refused: {exc}')
+        saved = self._call('get_gains', GetGains.Request())
+        if saved is None or not saved.success:
+            return self._fail(handle, result, 'goal refused: the servo does not answer '
+                              f'{SERVO}/get_gains (is the servo or stack running?)')
+        mode_found = self.status.mode if self.status is not None else 'pid'
+        record = bool(goal.record) or spec.method == 'step'
+        rec_path = ''
+        if record:
+            os.makedirs(cfg['record_dir'], exist_ok=True)
+            stamp = time.strftime('%Y%m%d_%H%M%S')
+            rec_path = os.path.abspath(os.path.join(
+                cfg['record_dir'], f'identify_{spec.joint}_{spec.method}_{stamp}.mcap'))
+            r = self._call('rec_start', StartRecording.Request(path=rec_path))
+            if r is None or not r.success:
+                msg = 'no recorder/start' if r is None else r.message
+                if goal.record:
+                    return self._fail(handle, result, f'goal refused: cannot record ({msg})')
+                self.get_logger().warn(f'no record for the IMU ({msg}): ground truth only')
+                rec_path = ''
+            else:
+                rec_path = r.path or rec_path
+        records, status_msg, cancelled = [], '', False
+        t_wall = time.monotonic()
+        timing = {'run_s': 0.0, 'convert_s': 0.0, 'bytes': 0}
+        try:
+            for b in blocks:
+                rec, status_msg = self._run_block(spec, b, cfg, timing)
+                if rec is None:
+                    break
+                records.append(rec)
+                handle.publish_feedback(Identify.Feedback(
+                    block=b.index, block_count=b.count, frequency=float(b.f_report),
+                    progress=b.index / b.count, status=rec.status,
+                    message=f'{spec.joint} {spec.method}: block {b.index}/{b.count} '
+                            f'{rec.status} ({rec.signals["time"].size} samples)'))
+                if rec.status != 'ok':
+                    status_msg = (f'block {b.index}/{b.count} ended {rec.status}: '
+                                  f'{rec.meta.get("message", "")} (the servo braked)')
+                    break
+                if handle.is_cancel_requested:
+                    cancelled = True
+                    break
+        finally:
+            restore_msg = self._restore(saved, mode_found)
+            if rec_path:
+                r = self._call('rec_stop', StopRecording.Request())
+                if r is None or not r.success:
+                    restore_msg += '; recorder/stop failed'
+        result.record_path = rec_path if goal.record else ''
+        wall = time.monotonic() - t_wall
+        if cancelled:
+            result.message = (f'cancelled after block {len(records)}/{len(blocks)}; '
+                              f'servo restored{restore_msg}')
+            handle.canceled()
+            return result
+        if status_msg or len(records) != len(blocks):
+            return self._fail(handle, result, f'{spec.joint} {spec.method} stopped: '
+                              f'{status_msg}; servo restored{restore_msg}')
+        # the step's IMU from the record
+        imu_dir = None
+        if spec.method == 'step':
+            q_hold = spec.posture.copy()
+            q_hold[spec.j] += spec.amplitude
+            try:
+                imu_dir, _ = idf.imu_direction(self.model, q_hold, spec.j)
+            except ValueError as exc:
+                self.get_logger().warn(str(exc))
+            if rec_path and imu_dir is not None:
+                try:
+                    recs, _, _ = load_records(rec_path, spec.joint, 'step', with_imu=True)
+                    records[-1].imu_t, records[-1].imu_acc = recs[-1].imu_t, recs[-1].imu_acc
+                except ValueError as exc:
+                    self.get_logger().warn(f'IMU not read from {rec_path}: {exc}')
+            if not goal.record and rec_path:
+                try:
+                    os.remove(rec_path)
+                except OSError:
+                    pass
+        t_fit = time.monotonic()
+        try:
+            res = self._identify(records, spec.joint, spec.method, spec, cfg, imu_dir)
+        except ValueError as exc:
+            return self._fail(handle, result, f'estimation failed: {exc}')
+        t_fit = time.monotonic() - t_fit
+        _fill_result(result, res)
+        if goal.plot_dir:
+            result.plot_paths = self._plots(res, spec, goal.plot_dir)
+        result.success = True
+        result.message = (f'{res.message}; {len(records)} iterations, {wall:.1f} s wall '
+                          f'(servo {timing["run_s"]:.1f} s, signals '
+                          f'{timing["bytes"] / 1e6:.1f} MB converted in '
+                          f'{timing["convert_s"]:.2f} s, estimate+fit {t_fit:.2f} s); servo '
+                          f'restored{restore_msg}')
+        self.get_logger().info(result.message)
+        handle.succeed()
+        return result
+
+    def _identify(self, records, joint, method, spec, cfg, imu_dir):
+        j = idf.JOINT_NAMES.index(joint)
+        N = float(self.params.gear_ratio[j])
+        Jl = None
+        if method == 'step':
+            q = spec.posture if spec is not None else records[0].signals['load_position_ref'][0]
+            Jl = two_mass_parameters(self.params, j, q, model=self.model).Jl
+        band = cfg['two_mass_band'] if j in idf.FLEXIBLE else cfg['inertia_band']
+        return idf.identify(records, joint, method, N, Jl=Jl, band=band,
+                            settle=spec.settle if spec is not None else idf.DEFAULT_SETTLE,
+                            frequencies=spec.frequencies if spec is not None else None,
+                            imu_dir=imu_dir, resolution=cfg['resolution'])
+
+    def _run_block(self, spec, b, cfg, timing):
+        """One servo iteration; returns (Record or None, error message)."""
+        if b.excitation is not None:
+            ex = b.excitation
+            msg = Excitation(type=ex['type'], joint=ex['joint'], amplitude=float(ex['amplitude']),
+                             f_start=float(ex.get('f_start', 0.0)),
+                             f_end=float(ex.get('f_end', 0.0)),
+                             duration=float(ex.get('duration', 0.0)),
+                             logarithmic=bool(ex.get('logarithmic', False)),
+                             frequencies=[float(f) for f in ex.get('frequencies', [])],
+                             dwell=float(ex.get('dwell', 0.0)),
+                             settle=float(ex.get('settle', 0.0)),
+                             fade=float(ex.get('fade', 0.0)),
+                             posture=[float(x) for x in ex['posture']])
+            r = self._call('set_mode', SetMode.Request(mode='identification', excitation=msg))
+            if r is None or not r.success:
+                return None, f'set_mode refused: {r.message if r else "no answer"}'
+        else:
+            r = self._call('set_mode', SetMode.Request(mode='pid'))
+            if r is None or not r.success:
+                return None, f'set_mode pid refused: {r.message if r else "no answer"}'
+            tr = JointTrajectory(joint_names=list(idf.JOINT_NAMES))
+            for t, q in zip(b.trajectory['time'], b.trajectory['positions']):
+                sec = int(math.floor(t))
+                tr.points.append(JointTrajectoryPoint(
+                    positions=[float(x) for x in q], velocities=[0.0] * 6,
+                    accelerations=[0.0] * 6,
+                    time_from_start=rclpy.duration.Duration(
+                        seconds=sec, nanoseconds=int(round((t - sec) * 1e9))).to_msg()))
+            r = self._call('set_trajectory', SetTrajectory.Request(trajectory=tr))
+            if r is None or not r.success:
+                return None, f'set_trajectory refused: {r.message if r else "no answer"}'
+        t0 = time.monotonic()
+        r = self._call('run_iteration', RunIteration.Request(return_signals=True,
+                                                             timeout=cfg['timeout']),
+                       timeout=cfg['timeout'] + 30.0)
+        timing['run_s'] += time.monotonic() - t0
+        if r is None:
+            return None, 'run_iteration did not answer'
+        res = r.result
+        t1 = time.monotonic()
+        try:
+            sig = signals_to_arrays(r.signals)
+        except ValueError as exc:
+            return None, f'{res.status}: {r.message} (no signals: {exc})'
+        timing['convert_s'] += time.monotonic() - t1
+        timing['bytes'] += sum(a.nbytes for a in sig.values())
+        t_start = res.start_time.sec + 1e-9 * res.start_time.nanosec
+        rec = idf.Record(res.task, res.status, float(res.sample_time) or self.dt,
+                         gains_to_arrays(res.gains), sig, start_time=t_start,
+                         meta={'message': res.message, 'iteration': int(res.iteration)})
+        return rec, ''
+
+    def _restore(self, saved, mode_found):
+        """Back to the mode and gains found; '' or a note of what could not be restored."""
+        note = ''
+        r = self._call('set_mode', SetMode.Request(mode='pid'))
+        if r is None or not r.success:
+            note += f'; set_mode pid failed ({r.message if r else "no answer"})'
+        if mode_found not in ('pid', 'identification', ''):
+            note += (f'; the servo was in {mode_found} mode, left in pid (its C_t and Q are '
+                     'not published, so they cannot be restored)')
+        gains = [JointGains(name=g.name, kp=g.kp, kv=g.kv, ki=g.ki) for g in saved.gains]
+        r = self._call('set_gains', SetGains.Request(gains=gains))
+        if r is None or not r.success:
+            note += f'; set_gains failed ({r.message if r else "no answer"})'
+        return note
+
+    def _offline(self, handle, result, goal, cfg):
+        joint = goal.joint or None
+        if joint is not None and joint not in idf.JOINT_NAMES:
+            return self._fail(handle, result, f'goal refused: unknown joint {joint!r}')
+        method = goal.method or None
+        if method is not None and method not in idf.METHODS:
+            return self._fail(handle, result, f'goal refused: unknown method {method!r}')
+        try:
+            records, joint, kind = load_records(goal.from_bag, joint, method)
+        except (ValueError, OSError) as exc:
+            return self._fail(handle, result, f'bag refused: {exc}')
+        if method is None:
+            method = 'step' if kind == 'step' else self._method_of(records, joint)
+        spec = None
+        try:
+            d = goal_to_dict(goal)
+            d.update(joint=joint, method=method)
+            if method == 'sine_by_sine' and not d['frequencies']:
+                d['frequencies'] = [1.0]          # read back from the record
+            spec = idf.make_spec(d, self.params, self.dt)
+            if method == 'sine_by_sine' and not goal.frequencies:
+                spec.frequencies = None
+            if method == 'step':
+                spec.posture = records[0].signals['load_position_ref'][0].copy()
+        except ValueError as exc:
+            return self._fail(handle, result, f'goal refused: {exc}')
+        imu_dir = None
+        if method == 'step':
+            j = idf.JOINT_NAMES.index(joint)
+            ref = records[0].signals['load_position_ref'][:, j]
+            q_hold = spec.posture.copy()
+            q_hold[j] = ref[int(np.argmax(np.abs(ref - ref[0])))]
+            try:
+                imu_dir, _ = idf.imu_direction(self.model, q_hold, j)
+            except ValueError:
+                imu_dir = None
+        handle.publish_feedback(Identify.Feedback(block=len(records), block_count=len(records),
+                                                  progress=1.0, status='ok',
+                                                  message=f'{len(records)} iterations read'))
+        try:
+            res = self._identify(records, joint, method, spec, cfg, imu_dir)
+        except ValueError as exc:
+            return self._fail(handle, result, f'estimation failed: {exc}')
+        _fill_result(result, res)
+        if goal.plot_dir:
+            os.makedirs(goal.plot_dir, exist_ok=True)
+            result.plot_paths = self._plots(res, spec, goal.plot_dir)
+        result.success = True
+        result.message = f'{res.message} (from {goal.from_bag})'
+        result.record_path = goal.from_bag
+        handle.succeed()
+        return result
+
+    @staticmethod
+    def _method_of(records, joint):
+        """sweep or sine_by_sine from the excitation: tones separated by zero gaps are sine by
+        sine."""
+        j = idf.JOINT_NAMES.index(joint)
+        u = np.asarray(records[0].signals['excitation'])[:, j]
+        return 'sine_by_sine' if len(idf._runs(u, 20)) > 1 or len(records) > 1 and \
+            np.count_nonzero(u == 0) > 0.1 * u.size else 'sweep'
+
+    def _plots(self, res, spec, plot_dir):
+        try:
+            from flexbot_tuning import identification_plots as ip
+            j = idf.JOINT_NAMES.index(res.joint)
+            q = spec.posture if spec is not None else None
+            nominal = two_mass_parameters(self.params, j, q, model=self.model)
+            return ip.plot_result(res, plot_dir, nominal=nominal)
+        except Exception as exc:  # noqa: BLE001 - plots are a by-product
+            self.get_logger().warn(f'plots not written: {exc}')
+            return []
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = executor = None
+    try:
+        node = IdentifierNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        node.get_logger().info(f'identifier ready: action {ACTION}')
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        rclpy.logging.get_logger('identifier').fatal(f'cannot start: {exc}')
+        return 2
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

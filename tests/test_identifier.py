@@ -1,0 +1,187 @@
+"""The identifier node (flexbot_tuning.identifier_node) on the composed stack, in process.
+
+A short sweep and a step through the action /flexbot/identification/identify, judged against
+the simulator's truth (eq 2.7 at the posture; allowed here, in a test); a recorded run
+identified again from its bag gives the live numbers; bad goals end with the reason and leave
+the servo as it was; cancel stops after the current block; a joint driven to its limit aborts
+with the brakes on and the node stays up.
+"""
+import threading
+import time
+
+import numpy as np
+import pytest
+from flexbot_msgs.action import Identify
+from flexbot_msgs.srv import GetGains
+
+from harness import InProcessGraph, allocate_domain_id
+
+
+class IdStack:
+    """Stack (sim, servo, recorder) + identifier node + an action client, in one context."""
+
+    def __init__(self, tmp_path):
+        import rclpy
+        from rclpy.action import ActionClient
+        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        from flexbot_control.servo_node import spin_supervisor
+        from flexbot_control.stack import build_stack
+        from flexbot_tuning.identifier_node import ACTION, IdentifierNode
+        self.graph = InProcessGraph(allocate_domain_id())
+        self.sup_exec = self.exec = None
+        try:
+            nodes, self.sup = build_stack(self.graph.context, with_recorder=True)
+            for n in nodes:
+                self.graph.add(n)
+            self.sup_exec, _ = spin_supervisor(self.sup, self.graph.context)
+            self.graph.nodes.insert(0, self.sup)
+            self.ident = IdentifierNode(context=self.graph.context, parameter_overrides=[
+                Parameter('record_dir', value=str(tmp_path / 'rec')),
+                Parameter('block_duration', value=5.0)])
+            self.client_node = rclpy.create_node('id_test_client', context=self.graph.context)
+            self.exec = MultiThreadedExecutor(num_threads=4, context=self.graph.context)
+            self.exec.add_node(self.ident)
+            self.exec.add_node(self.client_node)
+            self._th = threading.Thread(target=self.exec.spin, daemon=True)
+            self._th.start()
+            self.action = ActionClient(self.client_node, Identify, ACTION)
+            assert self.action.wait_for_server(timeout_sec=10.0)
+        except Exception:
+            self.close()
+            raise
+
+    def send(self, timeout=300.0, cancel_after_feedback=None, **fields):
+        goal = Identify.Goal(**fields)
+        feedback = []
+
+        def on_fb(msg):
+            feedback.append(msg.feedback)
+        fut = self.action.send_goal_async(goal, feedback_callback=on_fb)
+        end = time.monotonic() + 30
+        while not fut.done():
+            assert time.monotonic() < end, 'goal not answered'
+            time.sleep(0.02)
+        gh = fut.result()
+        assert gh.accepted
+        rf = gh.get_result_async()
+        end = time.monotonic() + timeout
+        cancelled = False
+        while not rf.done():
+            assert time.monotonic() < end, 'no result'
+            if cancel_after_feedback is not None and not cancelled and \
+                    len(feedback) >= cancel_after_feedback:
+                gh.cancel_goal_async()
+                cancelled = True
+            time.sleep(0.02)
+        return rf.result().result, rf.result().status, feedback
+
+    def gains(self):
+        cli = self.client_node.create_client(GetGains, '/flexbot/servo/get_gains')
+        assert cli.wait_for_service(timeout_sec=5.0)
+        f = cli.call_async(GetGains.Request())
+        end = time.monotonic() + 10
+        while not f.done():
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        return [(g.name, g.kp, g.kv, g.ki) for g in f.result().gains]
+
+    def close(self):
+        if self.exec is not None:
+            self.exec.shutdown(timeout_sec=2.0)
+            self.ident.destroy_node()
+            self.client_node.destroy_node()
+        if self.sup_exec is not None:
+            self.sup_exec.shutdown(timeout_sec=2.0)
+        self.graph.close()
+
+
+@pytest.fixture(scope='module')
+def idstack(tmp_path_factory):
+    s = IdStack(tmp_path_factory.mktemp('ident'))
+    yield s
+    s.close()
+
+
+def truth_two_mass(j):
+    from flexbot_description.linearize import antiresonance_resonance, two_mass_parameters
+    from flexbot_sim.truth import load_truth_params
+    tm = two_mass_parameters(load_truth_params(), j)          # identification posture
+    return tm, antiresonance_resonance(tm)
+
+
+def test_bad_goals_are_refused_and_change_nothing(idstack):
+    before = idstack.gains()
+    cases = [
+        (dict(joint='joint_9', method='sweep'), 'unknown joint'),
+        (dict(joint='joint_1', method='wobble'), 'unknown method'),
+        (dict(joint='joint_1', method='sweep', f_start=20.0, f_end=10.0), 'below f_end'),
+        (dict(joint='joint_1', method='sweep', f_start=1.0, f_end=600.0), 'quarter'),
+        (dict(joint='joint_4', method='sweep', amplitude=50.0), 'torque limit'),
+        (dict(joint='joint_1', method='sweep', duration=-1.0), 'duration'),
+        (dict(joint='joint_1', method='sine_by_sine', frequencies=[5.0], dwell=-1.0), 'dwell'),
+        (dict(joint='joint_1', method='sine_by_sine'), 'frequency list is empty'),
+        (dict(from_bag='/nonexistent/run.mcap'), 'bag refused'),
+    ]
+    for fields, why in cases:
+        r, status, fb = idstack.send(**fields)
+        assert not r.success, fields
+        assert why in r.message, (fields, r.message)
+        assert fb == []
+    assert idstack.gains() == before
+
+
+def test_short_sweep_matches_truth_and_bag(idstack, tmp_path):
+    before = idstack.gains()
+    r, status, fb = idstack.send(joint='joint_1', method='sweep', f_start=4.0, f_end=30.0,
+                                 duration=10.0, record=True, plot_dir=str(tmp_path / 'plots'))
+    assert r.success, r.message
+    assert [f.block for f in fb] == [1, 2] and fb[-1].progress == pytest.approx(1.0)
+    tm, (f_ar, f_r) = truth_two_mass(0)
+    assert r.antiresonance[0] == pytest.approx(f_ar, rel=0.03)
+    assert r.resonance[0] == pytest.approx(f_r, rel=0.03)
+    kj = r.parameter_values[r.parameter_names.index('k_j')]
+    assert kj == pytest.approx(tm.kj, rel=0.08)
+    assert len(r.frequencies) == len(r.open_loop_magnitude) == len(r.coherence) > 50
+    assert all(p.endswith('.png') for p in r.plot_paths) and r.plot_paths
+    assert r.record_path.endswith('.mcap')
+    assert idstack.gains() == before
+    # offline: the same estimate from the record
+    r2, _, _ = idstack.send(from_bag=r.record_path)
+    assert r2.success, r2.message
+    np.testing.assert_allclose(r2.frequencies, r.frequencies)
+    np.testing.assert_allclose(r2.open_loop_magnitude, r.open_loop_magnitude, atol=1e-9)
+    np.testing.assert_allclose(r2.parameter_values, r.parameter_values, rtol=1e-6)
+
+
+def test_step_log_decrement(idstack):
+    r, status, fb = idstack.send(joint='joint_1', method='step')
+    assert r.success, r.message
+    tm, _ = truth_two_mass(0)
+    assert r.k_j == pytest.approx(tm.kj, rel=0.05)
+    assert r.d_j == pytest.approx(tm.dj, rel=0.25)
+    assert 'k_j_imu' in r.parameter_names, r.message
+
+
+def test_cancel_stops_after_the_current_block(idstack):
+    before = idstack.gains()
+    r, status, fb = idstack.send(joint='joint_2', method='sine_by_sine',
+                                 frequencies=[5.0, 6.0, 7.0, 8.0], dwell=0.5, settle=0.2,
+                                 cancel_after_feedback=1)
+    assert not r.success and 'cancelled after block' in r.message, r.message
+    assert len(fb) < 4
+    assert idstack.gains() == before
+
+
+def test_limit_aborts_with_brakes_and_node_stays_up(idstack):
+    # J1 (Kp = Kv = 0 in Table 2.1) pushed at 1 Hz with 30 N m next to its limit
+    q = [2.90, 0.6, 0.6, 0.0, -1.5708, 0.0]
+    r, status, fb = idstack.send(joint='joint_1', method='sweep', amplitude=30.0,
+                                 f_start=1.0, f_end=2.0, duration=5.0, posture_positions=q)
+    assert not r.success
+    assert 'limit' in r.message or 'unstable' in r.message, r.message
+    assert 'braked' in r.message
+    # the node still serves
+    r, _, _ = idstack.send(joint='joint_9')
+    assert not r.success and 'unknown joint' in r.message
