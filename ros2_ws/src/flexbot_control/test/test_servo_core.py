@@ -422,3 +422,76 @@ def test_ground_truth_missing_gives_nan_load_norms_and_a_late_limit_aborts(setup
     bad[2] = p.position_upper[2] + 1e-3
     core.record_load(104 * dt_ns, bad)
     assert core.status == 'limit' and 'joint_3' in core.message, core.message
+
+
+# ---------------------------------------------------------------- servo inputs for shaping (ch. 5)
+def _step(p, model, **kw):
+    return make_task('step:joint_1', model=model, start_q=p.posture('home'), dt=DT,
+                     position_lower=p.position_lower, position_upper=p.position_upper,
+                     velocity_limit=p.velocity_limit, **kw)
+
+
+def test_motor_reference_and_added_feedforward_are_validated_and_change_nothing(setup):
+    from flexbot_control.servo_core import AddedFeedforward, MotorReference
+    p, model, _ = setup
+    core = ServoCore(p, model, DT)
+    traj = _step(p, model)
+    T = len(traj)
+    good = core.load_trajectory(traj, 'step')
+    th = traj.q[:, :1] * p.gear_ratio[0]
+    bad = [
+        (MotorReference(('joint_1',), th[:-1]), None, 'expected 5201 samples x 1'),
+        (MotorReference(('joint_9',), th), None, 'unknown joint'),
+        (MotorReference(('joint_1', 'joint_1'), np.c_[th, th]), None, 'named twice'),
+        (MotorReference(('joint_1',), np.where(np.arange(T)[:, None] == 7, np.nan, th)), None,
+         'not finite at sample 7'),
+        (MotorReference(('joint_1',), th + p.gear_ratio[0] * 3.0), None,
+         r'leaves \[-2.967100, 2.967100\] by'),
+        (MotorReference(('joint_1',), th * 20), None, 'velocity .* exceeds 2.879800 rad/s by'),
+        (None, AddedFeedforward(('joint_1',), np.full((T, 1), 1e4)), 'beyond its torque limit'),
+        (None, AddedFeedforward(('joint_1',), np.full((T, 1), np.inf)), 'not finite'),
+        (None, AddedFeedforward(('joint_2',), np.zeros(T - 1)), 'values, expected'),
+    ]
+    for mref, ff, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            core.install_task(core.prepare_trajectory(traj, 'bad', motor_reference=mref,
+                                                      feedforward=ff))
+        assert core.task is good
+    # N q as the motor reference and zero added torque give the task as loaded without them
+    same = core.prepare_trajectory(traj, 'same', motor_reference=MotorReference(
+        (0,), th, traj.dq[:, :1] * p.gear_ratio[0], traj.ddq[:, :1] * p.gear_ratio[0]),
+        feedforward=AddedFeedforward(('joint_1',), np.zeros((T, 1))))
+    np.testing.assert_allclose(same.theta_ref, good.theta_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(same.u_ff, good.u_ff, rtol=0, atol=1e-9)
+    # an added torque lands in u_ff as given (after the hold-interval mean of the RNE part)
+    tau = np.sin(np.arange(T) * DT)[:, None]
+    plus = core.prepare_trajectory(traj, 'plus', feedforward=AddedFeedforward((0,), tau))
+    np.testing.assert_allclose(plus.u_ff[:, 0] - good.u_ff[:, 0], tau[:, 0], atol=1e-12)
+    np.testing.assert_array_equal(plus.u_ff[:, 1:], good.u_ff[:, 1:])
+
+
+def test_a_modified_motor_reference_is_run_and_judged_against_the_desired_load(setup):
+    """theta*_m = N (q + J_l q'' / k): the feedforward follows from theta*/N; the result's load
+    reference stays the desired q (so a shaped run is judged against what the user wanted)."""
+    from flexbot_control.servo_core import MotorReference
+    p, model, _ = setup
+    core = ServoCore(p, model, DT)
+    traj = _step(p, model)
+    core.load_trajectory(traj, 'step')
+    plain, _ = run_iteration(core, p)
+    Jl, k, N = 16.6, p.joint_stiffness[0], p.gear_ratio[0]
+    q_star = traj.q[:, 0] + Jl * traj.ddq[:, 0] / k
+    core.install_task(core.prepare_trajectory(traj, 'shaped', motor_reference=MotorReference(
+        ('joint_1',), (N * q_star)[:, None])))
+    assert core.task.meta['motor_reference_joints'] == ['joint_1']
+    np.testing.assert_allclose(core.task.theta_ref[:, 0], N * q_star)
+    np.testing.assert_array_equal(core.task.theta_ref[:, 1:], traj.q[:, 1:] * p.gear_ratio[1:])
+    shaped, _ = run_iteration(core, p)
+    assert shaped['status'] == 'ok'
+    s = shaped['signals']
+    np.testing.assert_array_equal(s['load_position_ref'], traj.q)
+    np.testing.assert_allclose(s['motor_position_ref'][:, 0], N * q_star)
+    e0 = np.linalg.norm(plain['signals']['load_position'][:, 0] - traj.q[:, 0])
+    e1 = np.linalg.norm(s['load_position'][:, 0] - traj.q[:, 0])
+    assert shaped['metrics']['load_rms'][0] == pytest.approx(e1 / np.sqrt(len(traj)), rel=1e-6)
+    assert e1 < 0.95 * e0, (e0, e1)         # the quasi-static deflection alone: -14 %
