@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import butter, filtfilt, freqz, lfilter
 
-__all__ = ['QFilter', 'LearningOperator', 'ConvergenceNumber', 'MeasuredFRF', 'convergence_number',
-           'nominal_plant', 'ILC', 'IlcStep']
+__all__ = ['QFilter', 'LearningOperator', 'InverseLearning', 'ConvergenceNumber', 'MeasuredFRF',
+           'convergence_number', 'nominal_plant', 'ILC', 'IlcStep']
 
 
 def _signal(name, x, n=None) -> np.ndarray:
@@ -127,6 +127,52 @@ class LearningOperator:
     def frf(self, w) -> np.ndarray:
         h = freqz(np.asarray(self.b, float), np.asarray(self.a, float), worN=w)[1]
         return float(self.gain) * np.exp(1j * w * int(self.lead)) * h
+
+
+class InverseLearning:
+    """Model-inverse learning operator: L = gain P^* / (|P|^2 + beta), beta = ``regularization``
+    max_w |P|^2, applied over the whole trial in the frequency domain (zero-padded FFT to at
+    least twice the trial: the non-causal part reads samples after the end as 0, like
+    :class:`LearningOperator`'s lead; the causal tail never wraps into the trial for responses
+    shorter than the trial).  ``plant``: the nominal P (a discrete python-control system or
+    (b, a) in z^-1, :func:`nominal_plant`).
+
+    Why: with P exact, Q (1 - L P) = Q (1 - gain |P|^2 / (|P|^2 + beta)): for gain 1, every
+    frequency where |P|^2 >> beta is learned in about one iteration, instead of the P-type's
+    slow modes where |L P| is small (rho 0.955 for J1 with the best P-type settings found).  Where
+    the true plant differs, convergence needs |Q (1 - L P_true)| < 1, i.e. the phase of
+    P_true / P_nominal within about +-90 deg inside Q's band: :func:`convergence_number` with a
+    measured or other plant checks it.  The regularisation keeps L bounded where |P| -> 0 (at DC
+    the cascade's integrator makes P(1) = 0: those components are left to the feedback)."""
+
+    def __init__(self, plant, dt, gain=1.0, regularization=1e-3):
+        self.dt = _positive('dt', dt)
+        g = float(gain)
+        if not np.isfinite(g) or not 0 < g < 2:
+            raise ValueError(f'inverse learning gain must be in (0, 2), got {gain!r}')
+        self.gain = g
+        self.regularization = _positive('regularization', regularization)
+        self.plant = plant
+        w = np.linspace(0.0, np.pi, 4097)
+        P = _plant_frf(plant, w, self.dt)
+        if not np.all(np.isfinite(P)):
+            raise ValueError('inverse learning needs a plant model defined up to Nyquist')
+        self.beta = self.regularization * float(np.max(np.abs(P) ** 2))
+        self._cache = {}
+
+    def frf(self, w) -> np.ndarray:
+        P = _plant_frf(self.plant, np.asarray(w, float), self.dt)
+        return self.gain * np.conj(P) / (np.abs(P) ** 2 + self.beta)
+
+    def apply(self, e) -> np.ndarray:
+        e = np.asarray(e, float)
+        n = e.size
+        nfft = 1 << int(np.ceil(np.log2(max(2 * n, 16))))
+        H = self._cache.get(nfft)
+        if H is None:
+            H = self.frf(2 * np.pi * np.arange(nfft // 2 + 1) / nfft)
+            self._cache = {nfft: H}
+        return np.fft.irfft(np.fft.rfft(e, nfft) * H, nfft)[:n]
 
 
 @dataclass
