@@ -1,0 +1,484 @@
+"""Input shaping of ch. 5 as one procedure, without ROS: ILC -> step identification ->
+trajectory modification (or a ZV/ZVD baseline) -> evaluation on the load side.
+
+The servo is reached only through a :class:`ServoPort` (the shaper node implements it with the
+servo's services; tests with anything that runs iterations).  Steps of :func:`shape`:
+
+1. the unshaped task is loaded and run once: its load reference is the DESIRED trajectory
+   q_d (what the user wants, the reference every load-side error here is measured against) and
+   its load error the "before";
+2. joints without k_j, d_j: a fast motor-side step of that joint from the task's start posture
+   (``identification_step``: 0.2 rad in 0.135 s, just inside J1's velocity limit, so the
+   ~14 Hz mode rings: the task's own 0.3 s step leaves almost nothing to fit) made exact by ILC
+   on an added feedforward torque (:class:`~flexbot_tuning.ilc.ILC` with the model-inverse
+   operator :class:`~flexbot_tuning.ilc.InverseLearning` on the nominal closed loop, Q 20 Hz),
+   then eqs 5.1-5.6 on the load response after the move (:func:`~flexbot_tuning.step_id.
+   identify_from_step`, damped-sinusoid fit) with the nominal J_l of that posture;
+3. the shaped input per joint: ``modification`` (eqs 5.7-5.10) or ``direct`` give a motor
+   reference theta*_d,m for the servo (its feedforward follows from theta*/N in the servo);
+   ``zv`` / ``zvd`` convolve the joint's load reference with the shaper (longer by its length);
+   the single-mass model uses the nominal J_l at the task's start posture with the given or
+   identified k_j, d_j;
+4. optionally ILC on the shaped task (``learn_feedforward``), then the shaped run: the "after".
+
+Errors are load-side 2-norms over every sample (numpy.linalg.norm of q_d - q_l, the ground truth),
+the shorter run padded with its last sample so a shaper's added delay counts.  Windows: each move
+of a shaped joint and the rest after it up to the next move (:func:`task_windows`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexbot_tuning.ilc import ILC, InverseLearning, QFilter, nominal_plant
+from flexbot_tuning.shapers import apply_shaper, zv, zvd
+from flexbot_tuning.step_id import identify_from_step
+from flexbot_tuning.trajectory_modification import (SingleMass, check_reference_limits,
+                                                    direct_reference, modify_reference)
+
+JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
+METHODS = ('modification', 'direct', 'zv', 'zvd')
+ID_STEP = {'amplitude': 0.2, 'rise_time': 0.135, 'hold': 1.0, 'settle': 0.5}
+
+
+class ShapingError(ValueError):
+    """A goal refused or a procedure stopped: the message says why; the servo keeps (or got
+    back) its original task."""
+
+
+@dataclass
+class Run:
+    """One finished iteration as the port hands it over: arrays (T, 6) at ``dt``."""
+    status: str
+    message: str
+    dt: float
+    motor_ref: np.ndarray
+    motor: np.ndarray
+    load_ref: np.ndarray
+    load: np.ndarray
+    feedforward: np.ndarray | None = None
+
+    @property
+    def time(self):
+        return np.arange(len(self.load)) * self.dt
+
+
+@dataclass
+class Load:
+    """What the port loads: a built-in task by name, or a dense load trajectory q (T, 6) with
+    dq, ddq from ``start``; optional motor reference {joint index: (theta, dtheta, ddtheta)} and
+    added feedforward {joint index: tau (T,)}."""
+    task: str = ''
+    q: np.ndarray | None = None
+    dq: np.ndarray | None = None
+    ddq: np.ndarray | None = None
+    motor_reference: dict = field(default_factory=dict)
+    feedforward: dict = field(default_factory=dict)
+    label: str = ''
+
+
+class ServoPort:
+    """The servo as the procedure sees it (override all four)."""
+
+    dt = 5e-4
+
+    def load(self, what: Load) -> int:
+        """Load a task (ShapingError with the servo's reason when refused); returns samples."""
+        raise NotImplementedError
+
+    def run(self) -> Run:
+        raise NotImplementedError
+
+    def gains(self) -> dict:
+        """{'kp', 'kv', 'ki'}: arrays (6,) the servo runs."""
+        raise NotImplementedError
+
+
+@dataclass
+class Goal:
+    joints: list
+    task: str = ''
+    q: np.ndarray | None = None          # explicit desired trajectory (T, 6), with dq, ddq
+    dq: np.ndarray | None = None
+    ddq: np.ndarray | None = None
+    start_positions: np.ndarray | None = None
+    k_j: list = field(default_factory=list)
+    d_j: list = field(default_factory=list)
+    ilc_iterations: int = 20
+    method: str = 'modification'
+    learn_feedforward: bool = False
+    apply: bool = False
+
+
+@dataclass
+class Feedback:
+    phase: str
+    iteration: int
+    motor_error_norm: float
+    load_error_norm: float
+    message: str
+
+
+@dataclass
+class Identified:
+    joint: str
+    kj: float
+    dj: float
+    Jl: float
+    f_d: float
+    zeta: float
+    ilc_norms: list
+    runs: tuple           # (first run, last run) of the identification step
+    step: object          # the StepIdResult
+
+
+@dataclass
+class Outcome:
+    joints: list
+    method: str
+    kj: list
+    dj: list
+    Jl: list
+    load_error_before: np.ndarray
+    load_error_after: np.ndarray
+    reduction: np.ndarray
+    overall_reduction: float
+    windows: list                # [(t0, t1, before, after, change %)]
+    worst_window: tuple          # (t0, t1, change %) of the window with the largest before
+    added_delay: float
+    identified: list
+    before: Run
+    after: Run
+    desired: np.ndarray          # q_d (T, 6)
+    shaped_reference: dict       # joint index -> motor reference / N or shaped load reference
+    corrections: dict            # joint index -> delta theta_d,l of eq 5.9 (modification)
+    predicted: dict              # joint index -> theta_l,est of eq 5.8 for the unshaped input
+    ilc_norms: list
+    load_error_after_own: np.ndarray | None = None   # vs the shaped run's own load reference
+    message: str = ''
+
+
+class Cancelled(Exception):
+    pass
+
+
+def _pad(a, n):
+    a = np.asarray(a, float)
+    if len(a) >= n:
+        return a[:n]
+    return np.concatenate([a, np.repeat(a[-1:], n - len(a), axis=0)])
+
+
+def load_errors(q_desired, run: Run, n=None):
+    """(T, 6) q_d - q_l over n samples (both padded with their last sample)."""
+    n = max(len(q_desired), len(run.load)) if n is None else n
+    return _pad(q_desired, n) - _pad(run.load, n)
+
+
+def task_windows(dq, joints, dt, threshold=1e-3):
+    """Windows [(i0, i1)] of samples: from each start of a move of any of ``joints`` (|dq| over
+    ``threshold`` rad/s after rest) to the next start (the last to the end)."""
+    moving = np.any(np.abs(np.asarray(dq)[:, joints]) > threshold, axis=1)
+    starts = np.flatnonzero(moving & ~np.r_[False, moving[:-1]])
+    if starts.size == 0:
+        return [(0, len(dq))]
+    starts[0] = 0
+    ends = np.r_[starts[1:], len(dq)]
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+def _check_goal(goal: Goal, ilc_needed):
+    if not goal.joints:
+        raise ShapingError('no joints to shape')
+    idx = []
+    for jn in goal.joints:
+        if jn not in JOINT_NAMES:
+            raise ShapingError(f'unknown joint {jn!r}; valid: {list(JOINT_NAMES)}')
+        if JOINT_NAMES.index(jn) in idx:
+            raise ShapingError(f'joint {jn} named twice')
+        idx.append(JOINT_NAMES.index(jn))
+    if goal.method not in METHODS:
+        raise ShapingError(f'unknown method {goal.method!r}; valid: {list(METHODS)}')
+    n = len(goal.joints)
+    k = list(goal.k_j) or [0.0] * n
+    d = list(goal.d_j) or [0.0] * n
+    if len(k) != n or len(d) != n:
+        raise ShapingError(f'k_j and d_j need one value per joint ({n}) or none, got {len(k)} '
+                           f'and {len(d)}')
+    for jn, kk, dd in zip(goal.joints, k, d):
+        for name, v in (('k_j', kk), ('d_j', dd)):
+            if not math.isfinite(v) or v < 0:
+                raise ShapingError(f'{name} of {jn} must be finite and > 0 (or 0 to identify it), '
+                                   f'got {v}')
+        if (kk == 0) != (dd == 0):
+            raise ShapingError(f'{jn}: give both k_j and d_j, or neither (0 = identify), got '
+                               f'k_j={kk}, d_j={dd}')
+    if any(kk == 0 for kk in k) and ilc_needed and goal.ilc_iterations < 1:
+        raise ShapingError('identification needs ilc_iterations >= 1')
+    if goal.learn_feedforward and goal.method in ('zv', 'zvd'):
+        raise ShapingError('learn_feedforward goes with modification or direct (a ZV/ZVD '
+                           'baseline is the shaper alone)')
+    if goal.start_positions is not None and len(goal.start_positions):
+        s = np.asarray(goal.start_positions, float)
+        if s.shape != (6,) or not np.all(np.isfinite(s)):
+            raise ShapingError(f'start_positions must be 6 finite angles [rad], got '
+                               f'{list(goal.start_positions)}')
+    return idx, k, d
+
+
+class Procedure:
+    """:func:`shape` with its collaborators: ``port`` (:class:`ServoPort`), ``model`` and
+    ``params`` (the NOMINAL description: J_l of each posture, gear ratios, limits, the nominal
+    closed loop of the ILC), ``feedback`` (callable(Feedback)), ``cancelled`` (callable() ->
+    bool, polled between iterations)."""
+
+    def __init__(self, port: ServoPort, params, model, feedback=None, cancelled=None,
+                 ilc_q_hz=20.0, ilc_regularization=1e-3):
+        self.port, self.params, self.model = port, params, model
+        self.feedback = feedback or (lambda fb: None)
+        self.cancelled = cancelled or (lambda: False)
+        self.ilc_q_hz = float(ilc_q_hz)
+        self.ilc_regularization = float(ilc_regularization)
+        self.N = np.asarray(params.gear_ratio, float)
+        self.original = None          # the Load to restore
+
+    # ------------------------------------------------------------------ helpers
+    def _check_cancel(self):
+        if self.cancelled():
+            raise Cancelled()
+
+    def _run(self, what: Load, phase, it, joints, q_desired=None):
+        self._check_cancel()
+        self.port.load(what)
+        r = self.port.run()
+        if r.status != 'ok':
+            raise ShapingError(f'{what.label or what.task or "trajectory"}: iteration '
+                               f'{r.status}: {r.message}')
+        qd = r.load_ref if q_desired is None else q_desired
+        el = load_errors(qd, r)[:, joints]
+        em = (r.motor_ref - r.motor)[:, joints]
+        fb = Feedback(phase, it, float(np.linalg.norm(em / self.N[joints])),
+                      float(np.linalg.norm(el)), f'{phase} {it}: {r.message}')
+        self.feedback(fb)
+        return r, fb
+
+    def jl(self, j, q):
+        import pinocchio as pin
+        return float(pin.crba(self.model, self.model.createData(), np.asarray(q, float))[j, j])
+
+    def _ilc(self, j, gains, n, u0=None):
+        from flexbot_description.linearize import two_mass_parameters
+        tm = two_mass_parameters(self.params, j, self._start_q)
+        tm = type(tm)(tm.Jm, self.jl(j, self._start_q), tm.N, tm.kj, tm.dj, tm.dm)
+        plant = nominal_plant(tm, gains['kp'][j], gains['kv'][j], gains['ki'][j], self.port.dt)
+        learn = InverseLearning(plant, self.port.dt, 1.0, self.ilc_regularization)
+        return ILC(QFilter(self.ilc_q_hz, self.port.dt, 2), learn, n=n, u0=u0)
+
+    def _learn(self, base: Load, joints, iterations, phase, q_desired=None):
+        """ILC of an added feedforward on ``joints`` for the loaded ``base``: returns (first run,
+        best run, {j: u}, norms). Divergence -> ShapingError (the caller restores)."""
+        gains = self.port.gains()
+        n = None
+        ilcs = {}
+        first = best = None
+        best_norm = math.inf
+        norms = []
+        for it in range(1, iterations + 1):
+            ff = dict(base.feedforward)
+            for j, c in ilcs.items():
+                ff[j] = c.u
+            what = Load(base.task, base.q, base.dq, base.ddq, base.motor_reference, ff,
+                        base.label)
+            r, fb = self._run(what, phase, it, joints, q_desired)
+            if n is None:
+                n = len(r.motor)
+                ilcs = {j: self._ilc(j, gains, n) for j in joints}
+                first = r
+            norms.append(fb.motor_error_norm)
+            if fb.motor_error_norm < best_norm:
+                best, best_norm = (r, {j: c.u.copy() for j, c in ilcs.items()}), fb.motor_error_norm
+            for j, c in ilcs.items():
+                step = c.update(r.motor_ref[:, j] - r.motor[:, j])
+                if step.status == 'diverged':
+                    raise ShapingError(f'ILC on {JOINT_NAMES[j]} {step.message}; the servo keeps '
+                                       'its original feedforward')
+                if np.max(np.abs(c.u)) > 0.9 * self.params.torque_limit[j]:
+                    raise ShapingError(f'ILC on {JOINT_NAMES[j]} stopped at iteration {it}: the '
+                                       f'learned torque would reach {np.max(np.abs(c.u)):.3g} N m '
+                                       f'(limit {self.params.torque_limit[j]:.3g}); the servo '
+                                       'keeps its original feedforward')
+        return first, best[0], best[1], norms
+
+    # ------------------------------------------------------------------ steps
+    def identify(self, j, iterations):
+        """ILC on a fast step of joint j from the start posture, then eqs 5.1-5.6."""
+        from flexbot_control.tasks import step_task
+        p = self.params
+        st = step_task(JOINT_NAMES[j], self._start_q, self.port.dt,
+                       position_lower=p.position_lower, position_upper=p.position_upper,
+                       velocity_limit=p.velocity_limit, **ID_STEP)
+        base = Load(q=st.q, dq=st.dq, ddq=st.ddq, label=f'identification step:{JOINT_NAMES[j]}')
+        first, last, _, norms = self._learn(base, [j], iterations, 'ilc')
+        Jl = self.jl(j, self._start_q)
+        t0 = ID_STEP['rise_time'] + 0.01
+        try:
+            res = identify_from_step(last.time, last.load[:, j], Jl, source='position',
+                                     t_start=t0, t_end=t0 + ID_STEP['hold'] - 0.02)
+        except ValueError as exc:
+            raise ShapingError(f'{JOINT_NAMES[j]}: no damped oscillation to identify after '
+                               f'{iterations} ILC iterations ({exc})') from exc
+        if not (res.zeta < 0.9 and np.isfinite(res.kj) and res.kj > 0 and res.dj > 0):
+            raise ShapingError(f'{JOINT_NAMES[j]}: the step response after ILC shows no usable '
+                               f'oscillation (zeta {res.zeta:.3g}, f_d {res.f_d:.3g} Hz)')
+        self.feedback(Feedback('identify', 1, norms[-1], float('nan'),
+                               f'{JOINT_NAMES[j]}: f_d {res.f_d:.3f} Hz, zeta {res.zeta:.4f}, '
+                               f'k_j {res.kj:.4g} N m/rad, d_j {res.dj:.4g} N m s/rad'))
+        return Identified(JOINT_NAMES[j], res.kj, res.dj, Jl, res.f_d, res.zeta, norms,
+                          (first, last), res)
+
+    def shaped_load(self, method, joints, models, q, dq, ddq):
+        """The shaped input: (Load, {j: reference / N}, {j: delta theta_dl}, {j: theta_l,est},
+        added delay [s]).  Limits checked (ShapingError says by how much)."""
+        dt = self.port.dt
+        p = self.params
+        corr, pred, shown = {}, {}, {}
+        if method in ('modification', 'direct'):
+            mref = {}
+            for j in joints:
+                m = models[j]
+                if method == 'modification':
+                    mod = modify_reference(m, q[:, j], dt, dq[:, j], ddq[:, j])
+                    th, dth, ddth = mod.theta_dm_star, mod.dtheta_dm_star, mod.ddtheta_dm_star
+                    corr[j], pred[j] = mod.delta_theta_dl, mod.theta_l_est
+                else:
+                    th = direct_reference(m, q[:, j], dt, dq[:, j], ddq[:, j])
+                    dth = np.gradient(th, dt, edge_order=2)
+                    ddth = np.gradient(dth, dt, edge_order=2)
+                rep = check_reference_limits(th, dth, m.N, p.position_lower[j],
+                                             p.position_upper[j], p.velocity_limit[j], dt)
+                if not rep.ok:
+                    raise ShapingError(f'{method} of {JOINT_NAMES[j]} refused: {rep.message}')
+                mref[j] = (th, dth, ddth)
+                shown[j] = th / m.N
+            return Load(q=q, dq=dq, ddq=ddq, motor_reference=mref, label=method), shown, corr, \
+                pred, 0.0
+        shapers = {j: (zv if method == 'zv' else zvd)(models[j].omega_n, models[j].zeta)
+                   for j in joints}
+        delay = max(s.duration for s in shapers.values())
+        n = len(q) + int(math.ceil(delay / dt)) + 1
+        qs, dqs, ddqs = _pad(q, n).copy(), _pad(dq, n).copy(), _pad(ddq, n).copy()
+        dqs[len(q):] = 0.0
+        ddqs[len(q):] = 0.0
+        for j, s in shapers.items():
+            for src, dst in ((q, qs), (dq, dqs), (ddq, ddqs)):
+                y = apply_shaper(s, src[:, j], dt)
+                dst[:, j] = _pad(y, n)
+            shown[j] = qs[:, j]
+        lo, hi, vl = p.position_lower, p.position_upper, p.velocity_limit
+        for j in joints:
+            rep = check_reference_limits(qs[:, j], dqs[:, j], 1.0, lo[j], hi[j], vl[j], dt)
+            if not rep.ok:
+                raise ShapingError(f'{method} of {JOINT_NAMES[j]} refused: {rep.message}')
+        return Load(q=qs, dq=dqs, ddq=ddqs, label=method), shown, corr, pred, delay
+
+    # ------------------------------------------------------------------ the procedure
+    def shape(self, goal: Goal) -> Outcome:
+        joints, k, d = _check_goal(goal, True)
+        start = (np.asarray(goal.start_positions, float) if goal.start_positions is not None
+                 and len(goal.start_positions) else None)
+        if goal.task:
+            if start is not None:
+                from flexbot_control.tasks import make_task
+                p = self.params
+                try:
+                    tr = make_task(goal.task, model=self.model, start_q=start, dt=self.port.dt,
+                                   position_lower=p.position_lower,
+                                   position_upper=p.position_upper,
+                                   velocity_limit=p.velocity_limit)
+                except ValueError as exc:
+                    raise ShapingError(f'task refused: {exc}') from exc
+                original = Load(q=tr.q, dq=tr.dq, ddq=tr.ddq, label=goal.task)
+            else:
+                original = Load(task=goal.task, label=goal.task)
+        elif goal.q is not None:
+            original = Load(q=goal.q, dq=goal.dq, ddq=goal.ddq, label='trajectory')
+        else:
+            raise ShapingError('give a task or a trajectory')
+        self.original = original
+        before, fb = self._run(original, 'evaluate', 1, joints)
+        qd = before.load_ref.copy()
+        dt = self.port.dt
+        dqd = original.dq if original.dq is not None else np.gradient(qd, dt, axis=0,
+                                                                        edge_order=2)
+        ddqd = original.ddq if original.ddq is not None else np.gradient(dqd, dt, axis=0,
+                                                                          edge_order=2)
+        self._start_q = qd[0]
+        identified, ilc_norms = [], []
+        for i, j in enumerate(joints):
+            if k[i] == 0:
+                ident = self.identify(j, goal.ilc_iterations)
+                identified.append(ident)
+                ilc_norms += ident.ilc_norms
+                k[i], d[i] = ident.kj, ident.dj
+        models = {}
+        Jl = []
+        for i, j in enumerate(joints):
+            jl = self.jl(j, self._start_q)
+            Jl.append(jl)
+            models[j] = SingleMass(jl, k[i], d[i], self.N[j])
+        shaped, shown, corr, pred, delay = self.shaped_load(goal.method, joints, models, qd,
+                                                            dqd, ddqd)
+        if original.task and goal.method in ('modification', 'direct'):
+            shaped.task = original.task        # the servo's own task, its exact derivatives
+        if goal.learn_feedforward:
+            _, after, u, norms = self._learn(shaped, joints, goal.ilc_iterations, 'ilc', qd)
+            shaped.feedforward = u
+            ilc_norms += norms
+        after, _ = self._run(shaped, 'evaluate', 2, joints, qd)
+        n = max(len(before.load), len(after.load))
+        e0 = load_errors(qd, before, n)[:, joints]
+        e1 = load_errors(qd, after, n)[:, joints]
+        b, a = np.linalg.norm(e0, axis=0), np.linalg.norm(e1, axis=0)
+        red = 100.0 * (b - a) / b
+        overall = 100.0 * (np.linalg.norm(e0) - np.linalg.norm(e1)) / np.linalg.norm(e0)
+        wins = []
+        for i0, i1 in task_windows(_pad(dqd, n), joints, dt):
+            wb, wa = np.linalg.norm(e0[i0:i1]), np.linalg.norm(e1[i0:i1])
+            wins.append((i0 * dt, i1 * dt, wb, wa, 100.0 * (wa - wb) / wb if wb > 0 else 0.0))
+        worst = max(wins, key=lambda w: w[2])
+        out = Outcome(list(goal.joints), goal.method, k, d, Jl, b, a, red, overall, wins,
+                      (worst[0], worst[1], worst[4]), delay, identified, before, after, qd,
+                      shown, corr, pred, ilc_norms)
+        out.load_error_after_own = np.linalg.norm(load_errors(after.load_ref, after)[:, joints],
+                                                  axis=0)
+        grew = [w for w in wins if w[4] > 0]
+        out.message = (f'{goal.method} on {", ".join(goal.joints)}: load-side error 2-norm '
+                       f'{np.linalg.norm(e0):.4g} -> {np.linalg.norm(e1):.4g} rad '
+                       f'({-overall:+.1f} %); {len(wins)} windows, '
+                       + (f'{len(grew)} grew (worst {max(w[4] for w in grew):+.1f} %)' if grew
+                          else 'none grew'))
+        return out
+
+    def restore(self):
+        """Load the original (unshaped) task again."""
+        if self.original is not None:
+            self.port.load(self.original)
+
+
+def shape(port, params, model, goal, feedback=None, cancelled=None, restore=True):
+    """Run the procedure; unless ``goal.apply`` (or on failure/cancel) the original task is
+    loaded again at the end.  Returns the :class:`Outcome`; raises ShapingError / Cancelled."""
+    proc = Procedure(port, params, model, feedback, cancelled)
+    ok = False
+    try:
+        out = proc.shape(goal)
+        ok = True
+        return out
+    finally:
+        if restore and not (ok and goal.apply):
+            try:
+                proc.restore()
+            except Exception:  # noqa: BLE001 - the original error matters more
+                pass

@@ -1,0 +1,178 @@
+"""The shaping procedure (flexbot_tuning.shaping) on a linear stand-in servo whose load is the
+single-mass model of eq 5.8 and whose motor error is e0 - P u (P: a closed loop of the ILC tests):
+identification finds k_j, d_j, the modification removes the vibration, ZV/ZVD add their delay,
+bad goals / limits / a diverging ILC are refused with the reason and the original task comes back.
+The real robot (simulator through the servo's services) is tests/test_shaper.py's."""
+import control
+import numpy as np
+import pytest
+from scipy.signal import lfilter
+
+from flexbot_control.tasks import step_task
+from flexbot_description.model import build_model
+from flexbot_description.params import load_robot_params
+from flexbot_tuning.ilc import ILC, InverseLearning, QFilter, convergence_number
+from flexbot_tuning.shaping import Goal, Load, Run, ServoPort, ShapingError, shape, task_windows
+from flexbot_tuning.trajectory_modification import SingleMass, load_response
+
+DT = 5e-4
+PARAMS = load_robot_params()
+MODEL = build_model(PARAMS)
+LOOP = control.c2d(control.tf([(2 * np.pi * 20) ** 2],
+                              [1, 2 * 0.3 * 2 * np.pi * 20, (2 * np.pi * 20) ** 2]), DT, 'zoh')
+B = np.concatenate([[0.0], np.ravel(LOOP.num[0][0])])
+A = np.ravel(LOOP.den[0][0])
+
+
+def _nominal_loop():
+    """The nominal closed loop from added torque to motor position that the procedure's ILC
+    inverts (joint 1 at home, Table 3.1 initial gains) as (b, a) in z^-1."""
+    from flexbot_description.linearize import two_mass_parameters
+    from flexbot_tuning.ilc import nominal_plant
+    tm = two_mass_parameters(PARAMS, 0, PARAMS.posture('home'))
+    tf = control.ss2tf(nominal_plant(tm, 10.0, 0.23, 0.1, DT))
+    num, den = np.ravel(tf.num[0][0]), np.ravel(tf.den[0][0])
+    return np.r_[np.zeros(len(den) - len(num)), num] / den[0], den / den[0]
+
+
+PB, PA = _nominal_loop()
+
+
+class LinearPort(ServoPort):
+    """Load of every joint = eq 5.8 of ``truth`` driven by its motor; motor = reference - (e0 - P
+    u) with e0 a lag error of the reference and u the added feedforward (sign -1: diverges)."""
+    dt = DT
+
+    def __init__(self, kj=1.3e5, dj=380.0, sign=1.0):
+        self.kj, self.dj, self.sign = kj, dj, sign
+        self.loads = []
+        self.calls = 0
+
+    def load(self, what: Load):
+        self.loads.append(what)
+        return 0
+
+    def run(self):
+        self.calls += 1
+        w = self.loads[-1]
+        if w.task:
+            tr = step_task(w.task.split(':')[1], PARAMS.posture('home'), DT,
+                           position_lower=PARAMS.position_lower,
+                           position_upper=PARAMS.position_upper,
+                           velocity_limit=PARAMS.velocity_limit)
+            q = tr.q
+        else:
+            q = w.q
+        N = PARAMS.gear_ratio
+        ref = q * N
+        for j, (th, _, _) in w.motor_reference.items():
+            ref[:, j] = th
+        motor = ref.copy()
+        load = q.copy()
+        import pinocchio as pin
+        Jl = pin.crba(MODEL, MODEL.createData(), q[0])[0, 0]
+        m = SingleMass(Jl, self.kj, self.dj, N[0])
+        e0 = 0.002 * np.gradient(ref[:, 0], DT)           # a lag error [motor rad]
+        u = w.feedforward.get(0, np.zeros(len(q)))
+        motor[:, 0] = ref[:, 0] - (e0 - self.sign * lfilter(PB, PA, u))
+        load[:, 0] = load_response(m, motor[:, 0], DT)
+        return Run('ok', f'{len(q)} samples', DT, ref, motor, q, load)
+
+    def gains(self):
+        return {'kp': np.full(6, 10.0), 'kv': np.full(6, 0.23), 'ki': np.full(6, 0.1)}
+
+
+def test_model_inverse_learning_converges_in_a_few_iterations():
+    q = QFilter(40.0, DT, 2)
+    L = InverseLearning((B, A), DT, 1.0, 1e-4)
+    assert convergence_number((B, A), q, L).rho < 0.1
+    e0 = 0.01 * np.exp(-((np.arange(3000) * DT - 0.5) / 0.08) ** 2)
+    ilc = ILC(q, L, n=3000)
+    for _ in range(4):
+        ilc.update(e0 - lfilter(B, A, ilc.u))
+    assert ilc.error_norms[-1] < 1e-3 * ilc.error_norms[0]
+
+
+def test_identified_on_the_step_and_the_modification_removes_the_vibration():
+    port = LinearPort()
+    fb = []
+    out = shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1', ilc_iterations=6),
+                feedback=fb.append)
+    assert out.kj[0] == pytest.approx(1.3e5, rel=0.01)
+    assert out.dj[0] == pytest.approx(380.0, rel=0.05)
+    assert [f.phase for f in fb].count('ilc') == 6 and fb[-1].phase == 'evaluate'
+    assert out.identified[0].ilc_norms[-1] < 0.05 * out.identified[0].ilc_norms[0]
+    # the motor's own lag error (no ILC on the shaped task) limits what the modification does
+    assert out.reduction[0] > 25.0
+    assert len(out.windows) == 2 and all(w[4] < 0 for w in out.windows)
+    assert out.added_delay == 0.0
+    assert port.loads[-1].task == 'step:joint_1' and not port.loads[-1].motor_reference
+    # with the feedforward learned on the shaped task the model's vibration is gone
+    both = shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1', k_j=out.kj,
+                                           d_j=out.dj, ilc_iterations=6,
+                                           learn_feedforward=True, apply=True))
+    assert both.reduction[0] > 90.0
+    assert port.loads[-1].motor_reference and port.loads[-1].feedforward     # applied
+
+
+def test_zv_and_zvd_add_their_delay_and_are_judged_against_the_desired_trajectory():
+    port = LinearPort()
+    res = {}
+    for method in ('zv', 'zvd'):
+        res[method] = shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1',
+                                                      k_j=[1.3e5], d_j=[380.0], method=method))
+    assert res['zvd'].added_delay == pytest.approx(2 * res['zv'].added_delay, rel=1e-9)
+    assert 0.03 < res['zv'].added_delay < 0.04          # half a period of ~14 Hz
+    for out in res.values():
+        # the error against their own (delayed) reference is smaller (the stand-in's motor lag
+        # dominates it)...
+        assert out.load_error_after_own[0] < out.load_error_before[0]
+        # ...but against what the user wanted the delay counts
+        assert out.load_error_after[0] > out.load_error_after_own[0]
+
+
+def test_bad_goals_are_refused_before_the_servo_is_touched():
+    port = LinearPort()
+    bad = [(Goal([]), 'no joints'),
+           (Goal(['joint_9'], task='step:joint_1'), 'unknown joint'),
+           (Goal(['joint_1', 'joint_1'], task='square'), 'named twice'),
+           (Goal(['joint_1'], task='step:joint_1', method='zvdd'), 'unknown method'),
+           (Goal(['joint_1'], task='step:joint_1', k_j=[-1.0], d_j=[300.0]), 'k_j of joint_1'),
+           (Goal(['joint_1'], task='step:joint_1', k_j=[1e5], d_j=[float('nan')]), 'd_j'),
+           (Goal(['joint_1'], task='step:joint_1', k_j=[1e5], d_j=[0.0]), 'both'),
+           (Goal(['joint_1'], task='step:joint_1', k_j=[1e5, 1e5], d_j=[1.0, 1.0]),
+            'one value per joint'),
+           (Goal(['joint_1'], task='step:joint_1', ilc_iterations=0), 'ilc_iterations'),
+           (Goal(['joint_1'], task='step:joint_1', start_positions=[0.0] * 5),
+            'start_positions')]
+    for goal, msg in bad:
+        with pytest.raises(ShapingError, match=msg):
+            shape(port, PARAMS, MODEL, goal)
+    assert port.calls == 0 and port.loads == []
+
+
+def test_a_modification_beyond_the_velocity_limit_is_refused_by_how_much_and_restored():
+    port = LinearPort()
+    tr = step_task('joint_1', PARAMS.posture('home'), DT, rise_time=0.131,
+                   velocity_limit=PARAMS.velocity_limit)
+    with pytest.raises(ShapingError, match=r'velocity .* exceeds 2.879800 by [0-9.]+ rad/s'):
+        shape(port, PARAMS, MODEL, Goal(['joint_1'], q=tr.q, dq=tr.dq, ddq=tr.ddq,
+                                        k_j=[2e4], d_j=[50.0]))
+    assert port.calls == 1                        # the unshaped run only
+    assert port.loads[-1] is port.loads[0] and not port.loads[-1].motor_reference
+
+
+def test_a_diverging_ilc_stops_and_the_original_task_comes_back():
+    port = LinearPort(sign=-1.0)
+    with pytest.raises(ShapingError, match='diverged.*original feedforward'):
+        shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1', ilc_iterations=20))
+    assert port.calls < 12
+    assert port.loads[-1].task == 'step:joint_1' and not port.loads[-1].feedforward
+
+
+def test_windows_split_at_each_start_of_a_move():
+    dq = np.zeros((100, 6))
+    dq[10:20, 0] = 1.0
+    dq[50:60, 2] = 1.0
+    assert task_windows(dq, [0, 2], 1.0) == [(0, 50), (50, 100)]
+    assert task_windows(dq, [1], 1.0) == [(0, 100)]
