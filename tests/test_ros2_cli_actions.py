@@ -1,7 +1,9 @@
 """The fallback `ros2` command (tools/ros2) against real nodes, run as processes.
 
-The verbs under test: action list|info|send_goal (with feedback, Ctrl-C cancel, and the errors),
-node list, param list|get|set, topic hz|info and bag record|info|play. The graph is
+The verbs under test: action list|info|send_goal (with feedback, nested goal messages, Ctrl-C
+cancel, and the errors), node list, param list|get|set, topic hz|info|list, bag
+record|info|play and interface show of an action; and each flexbot_msgs action type through
+rclpy's ActionServer/ActionClient (goal, feedback, result, cancel). The graph is
 tests/nodes/action_test_node.py (a stand-in identifier serving flexbot_msgs/action/Identify,
 a ticking topic and a few parameters) and tests/nodes/tiny_node.py.
 """
@@ -57,20 +59,33 @@ def sections(out):
     return found
 
 
-def start_action_node(processes, *params):
+def wait_visible(graph, *names, timeout=30):
+    """Wait until the test's own graph sees these nodes: the CLI's list verbs show what the
+    graph holds when they ask, so a node must be up (and discoverable) first."""
+    probe = graph.nodes[0] if graph.nodes else graph.create_node('visibility_probe')
+
+    def seen():
+        have = {(ns.rstrip('/') + '/' + n) for n, ns in probe.get_node_names_and_namespaces()}
+        return all(name in have for name in names)
+    wait_for(seen, timeout, f'nodes {names} in the graph')
+
+
+def start_action_node(processes, graph, *params):
     argv = [sys.executable, ACTION_NODE, '--ros-args']
     for p in params:
         argv += ['-p', p]
-    return processes.start(argv, name='action_test_node')
+    proc = processes.start(argv, name='action_test_node')
+    wait_visible(graph, '/action_test')
+    return proc
 
 
 @pytest.fixture
-def action_node(processes):
-    return start_action_node(processes, 'period:=0.25')
+def action_node(processes, graph):
+    return start_action_node(processes, graph, 'period:=0.25')
 
 
 def test_action_list_info_and_send_goal_with_feedback(ros_env, action_node):
-    code, out, err = ros2(ros_env, 'action', 'list', '-t')
+    code, out, err = ros2(ros_env, 'action', 'list', '-t', '--spin-time', '3.5')
     assert code == 0, err
     assert f'{IDENTIFY} [{IDENTIFY_TYPE}]' in out.splitlines()
 
@@ -110,6 +125,99 @@ def test_action_list_info_and_send_goal_with_feedback(ros_env, action_node):
     assert code == 1, out + err
     assert 'Feedback:' not in out
     assert out.rstrip().splitlines()[-1] == 'Goal finished with status: ABORTED'
+
+
+def test_send_goal_with_nested_messages(ros_env, action_node):
+    """A Tune goal: its defaults, JointGains[] from YAML, nested results printed as YAML."""
+    goal = ('{joints: [joint_1], iterations: 3, '
+            'initial_gains: [{name: joint_1, kp: 10.0, kv: 0.23, ki: 0.1}]}')
+    code, out, err = ros2(ros_env, 'action', 'send_goal', '-f', '/flexbot/tuning/tune',
+                          'flexbot_msgs/action/Tune', goal)
+    assert code == 0, out + err
+    blocks = sections(out)
+    assert blocks[0][0] == 'Sending goal'
+    sent = blocks[0][1]
+    # Fields the goal leaves out keep the definition's defaults (sec 3.7).
+    assert (sent['b'], sent['alpha_0'], sent['alpha_r'], sent['amplitudes']) == \
+        (0.1, 0.5, 0.5, [0.1])
+    assert (sent['w1'], sent['w2'], sent['cost_side'], sent['mode']) == (1.0, 0.3, 'motor', 'pid')
+    feedback = [d for t, d in blocks if t == 'Feedback']
+    assert [f['iteration'] for f in feedback] == [1, 2, 3]
+    assert feedback[0]['gains'] == [{'name': 'joint_1', 'kp': 10.0, 'kv': 0.23, 'ki': 0.1}]
+    result = blocks[-1][1]
+    assert result['final_gains'][0]['kp'] == pytest.approx(11.0)
+    assert result['cost'] == pytest.approx([100.0, 50.0, 100.0 / 3])
+    code, _, err = ros2(ros_env, 'action', 'send_goal', '/flexbot/tuning/tune',
+                        'flexbot_msgs/action/Tune', '{initial_gains: [{name: joint_1, kq: 1}]}')
+    assert code == 1 and "'initial_gains[0].kq' is not a field" in one_error_line(err)
+
+
+def test_every_action_type_round_trips(ros_env):
+    """Identify, Tune and Shape as built: goal, feedback, result and cancel with rclpy."""
+    import threading
+    import rclpy
+    from rclpy.action import ActionClient, ActionServer, CancelResponse
+    from rclpy.executors import MultiThreadedExecutor
+    from flexbot_msgs.action import Identify, Shape, Tune
+
+    def execute(cls):
+        def run(handle):
+            for _ in range(20):
+                if handle.is_cancel_requested:
+                    handle.canceled()
+                    return cls.Result(message='canceled')
+                handle.publish_feedback(cls.Feedback())
+                time.sleep(0.05)
+            handle.succeed()
+            return cls.Result(success=True, message='done')
+        return run
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    executor = MultiThreadedExecutor(context=ctx)
+    node = rclpy.create_node('round_trip', context=ctx)
+    executor.add_node(node)
+    types = (Identify, Tune, Shape)
+    servers = [ActionServer(node, cls, f'/rt/{cls.__name__}', execute(cls),
+                            cancel_callback=lambda _g: CancelResponse.ACCEPT) for cls in types]
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+
+    def done(future):
+        wait_for(future.done, 10, 'an action future')
+        return future.result()
+    try:
+        for cls in types:
+            client = ActionClient(node, cls, f'/rt/{cls.__name__}')
+            assert client.wait_for_server(timeout_sec=10)
+            feedback = []
+            handle = done(client.send_goal_async(cls.Goal(), feedback_callback=feedback.append))
+            res = done(handle.get_result_async())
+            assert (res.status, res.result.success, len(feedback)) == (4, True, 20), cls
+            handle = done(client.send_goal_async(cls.Goal()))
+            time.sleep(0.2)
+            assert done(handle.cancel_goal_async()).goals_canceling
+            res = done(handle.get_result_async())
+            assert (res.status, res.result.message) == (5, 'canceled'), cls   # CANCELED
+    finally:
+        executor.shutdown(timeout_sec=2)
+        for s in servers:
+            s.destroy()
+        node.destroy_node()
+        ctx.try_shutdown()
+
+
+def test_interface_show_action(ros_env):
+    code, out, err = ros2(ros_env, 'interface', 'show', 'flexbot_msgs/action/Shape')
+    assert code == 0, err
+    top = [ln for ln in out.splitlines() if not ln.startswith(('#', '\t'))]
+    assert top.count('---') == 2                                # goal --- result --- feedback
+    goal, result, feedback = '\n'.join(top).split('---')
+    assert 'trajectory_msgs/JointTrajectory trajectory' in goal
+    assert 'float64 payload_mass -1.0' in goal
+    assert 'float64[] load_error_after' in result
+    assert 'string phase' in feedback
+    assert '\tstring[] joint_names' in out                      # the nested type expanded
 
 
 def test_send_goal_ctrl_c_cancels_the_goal(ros_env, processes, action_node):
@@ -172,8 +280,9 @@ def in_parallel(*groups):
             future.result()
 
 
-def test_node_list_and_params(ros_env, processes, action_node):
+def test_node_list_and_params(ros_env, processes, graph, action_node):
     processes.start([sys.executable, TINY_NODE], name='tiny_node')
+    wait_visible(graph, '/doubler')
 
     def get(name):
         code, out, err = ros2(ros_env, 'param', 'get', '/action_test', name)
@@ -185,7 +294,7 @@ def test_node_list_and_params(ros_env, processes, action_node):
         assert (code, out.strip()) == (0, 'Set parameter successful'), out + err
 
     def listing():
-        code, out, err = ros2(ros_env, 'node', 'list')
+        code, out, err = ros2(ros_env, 'node', 'list', '--spin-time', '3.5')
         assert code == 0, err
         names = out.splitlines()
         assert '/action_test' in names and '/doubler' in names, names
@@ -230,17 +339,22 @@ def test_node_list_and_params(ros_env, processes, action_node):
 
 
 def test_topic_info_and_hz(ros_env, processes, graph):
-    start_action_node(processes, 'tick_rate:=25.0')
+    start_action_node(processes, graph, 'tick_rate:=25.0')
     from std_msgs.msg import Float64
     probe = graph.create_node('probe')
     probe.create_subscription(Float64, '/test/ticks', lambda _m: None, 10)
 
-    def info():
-        code, out, err = ros2(ros_env, 'topic', 'info', '/test/ticks')
+    # Counts need every participant discovered: without a daemon a fresh process can take up
+    # to a DDS announcement period (3 s) for one, hence --spin-time (as ros2cli's no-daemon
+    # mode has it).
+    def info_ticks():
+        code, out, err = ros2(ros_env, 'topic', 'info', '/test/ticks', '--spin-time', '3.5')
         assert code == 0, err
         assert out.splitlines() == ['Type: std_msgs/msg/Float64', 'Publisher count: 1',
                                     'Subscription count: 1']
-        code, out, err = ros2(ros_env, 'topic', 'info', '/test/in')
+
+    def info_in():
+        code, out, err = ros2(ros_env, 'topic', 'info', '/test/in', '--spin-time', '3.5')
         assert code == 0, err
         assert out.splitlines()[1:] == ['Publisher count: 0', 'Subscription count: 1']
 
@@ -248,7 +362,7 @@ def test_topic_info_and_hz(ros_env, processes, graph):
         code, _, err = ros2(ros_env, 'topic', 'info', '/test/none', '--timeout', '1')
         assert code == 1 and "unknown topic '/test/none'" in one_error_line(err)
         # topic list hides the topics inside the action (a name token starting with _).
-        code, out, err = ros2(ros_env, 'topic', 'list')
+        code, out, err = ros2(ros_env, 'topic', 'list', '--spin-time', '3.5')
         assert code == 0, err
         assert '/test/ticks' in out.splitlines() and '/_action/' not in out, out
 
@@ -261,11 +375,15 @@ def test_topic_info_and_hz(ros_env, processes, graph):
         assert rates[-1] == pytest.approx(25.0, rel=0.3), out
         assert windows == sorted(windows) and windows[-1] > windows[0], out
 
-    in_parallel(info, unknown_and_list, hz)
+    def ticks():        # hz after info: its own subscription would count in the info
+        info_ticks()
+        hz()
+
+    in_parallel(ticks, info_in, unknown_and_list)
 
 
 def test_bag_record_info_play(ros_env, processes, graph, tmp_path):
-    start_action_node(processes, 'tick_rate:=20.0')
+    start_action_node(processes, graph, 'tick_rate:=20.0')
     bag = str(tmp_path / 'ticks.mcap')
     rec = processes.start(ROS2 + ['bag', 'record', '/test/ticks', '-o', bag], name='bag_record')
     wait_for(lambda: 'recording /test/ticks' in processes.output(rec), 30,

@@ -7,6 +7,9 @@ Node `action_test`:
   magnitude = -20 log10(f) dB. A goal naming no joint or a joint other than joint_1 ... joint_6
   is rejected; method `fail` aborts after the first block; cancel is accepted and ends the goal
   CANCELED at the next block with message 'canceled after block k'.
+* action server /flexbot/tuning/tune (flexbot_msgs/action/Tune): `iterations` feedbacks every
+  0.05 s with the goal's initial gains as the gains tried and cost 100/k; result: initial gains
+  as given, final gains with kp scaled by 1.1, the cost history, status 'ok' per iteration.
 * publishes std_msgs/Float64 on /test/ticks at `tick_rate` Hz (a wall timer) and subscribes
   /test/in, for topic hz and topic info.
 * parameters `gain` (double), `label` (string), `limits` (double array), `enabled` (bool);
@@ -23,7 +26,8 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from flexbot_msgs.action import Identify
+from flexbot_msgs.action import Identify, Tune
+from flexbot_msgs.msg import JointGains
 
 JOINTS = tuple(f'joint_{i}' for i in range(1, 7))
 
@@ -46,6 +50,30 @@ class ActionTestNode(Node):
             self, Identify, '/flexbot/identification/identify', self._execute,
             goal_callback=self._goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
             callback_group=ReentrantCallbackGroup())
+
+        self._tune_server = ActionServer(
+            self, Tune, '/flexbot/tuning/tune', self._tune,
+            cancel_callback=lambda _g: CancelResponse.ACCEPT,
+            callback_group=ReentrantCallbackGroup())
+
+    def _tune(self, handle):
+        goal = handle.request
+        result = Tune.Result()
+        for k in range(1, goal.iterations + 1):
+            time.sleep(0.05)
+            if handle.is_cancel_requested:
+                handle.canceled()
+                return result
+            handle.publish_feedback(Tune.Feedback(iteration=k, gains=goal.initial_gains,
+                                                  cost=100.0 / k, status='ok'))
+            result.cost.append(100.0 / k)
+            result.status.append('ok')
+        handle.succeed()
+        result.success = True
+        result.initial_gains = goal.initial_gains
+        result.final_gains = [JointGains(name=g.name, kp=1.1 * g.kp, kv=g.kv, ki=g.ki)
+                              for g in goal.initial_gains]
+        return result
 
     def _check(self, params):
         for p in params:
