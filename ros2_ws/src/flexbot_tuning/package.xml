@@ -10,11 +10,16 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>flexbot_msgs</exec_depend>
   <exec_depend>flexbot_control</exec_depend>
   <exec_depend>flexbot_description</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>pinocchio</exec_depend>
   <exec_depend>python-control-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
