@@ -25,8 +25,9 @@ posture (parameter-file name or six angles); the servo then holds that one
 **Sweep in blocks**: the dissertation's sweep is one 1-100 Hz chirp over 180 s.  Here it runs as
 consecutive servo iterations ("blocks", default about 15 s each) that together sweep the band at
 the same logarithmic rate: block i sweeps its share [f_i, f_i+1] at full amplitude, extended by
-a raised-cosine fade of ``fade`` seconds at both ends (the sweep continues at the same rate
-through the fades, so the neighbours' full-amplitude parts cover each fade).  Why: (1) J1 runs
+a raised-cosine fade of ``fade`` seconds and a margin of 1 s at full amplitude at both ends
+(the sweep continues at the same rate through them; the margins are not analysed, so the H1
+segments stay clear of the fades and of the record's end, where the response would ring on).  Why: (1) J1 runs
 with K_p = K_v = 0 (Table 2.1) and drifts: with 4 N m its position wanders by 0.1 rad in 20 s
 and a 180 s chirp would hit the servo's 0.2 rad abort; every block starts from the servo's
 reset at the posture.  (2) Feedback and cancel per block (the action's contract), and the
@@ -81,6 +82,7 @@ DEFAULT_DWELL = 2.0
 DEFAULT_SETTLE = 1.0
 DEFAULT_BLOCK = 15.0               # s of sweep per servo iteration
 DEFAULT_FADE = 0.5                 # s of raised-cosine fade at each end of a block
+DEFAULT_MARGIN = 1.0               # s of full amplitude at each end of a block not analysed
 DEFAULT_RESOLUTION = 0.2           # Hz, Welch bins of the sweep's H1 estimate (5 s segments)
 MIN_COHERENCE = 0.8
 TWO_MASS_BAND = (2.0, 30.0)
@@ -243,8 +245,9 @@ def plan_blocks(spec: Spec, dt: float) -> list:
     fade = min(spec.fade, 0.25 * spec.duration / n)
     out = []
     for i in range(n):
-        fa = float(edges[i] * math.exp(-rate * fade))
-        fb = float(min(edges[i + 1] * math.exp(rate * fade), 0.45 / dt))
+        ext = fade + DEFAULT_MARGIN
+        fa = float(edges[i] * math.exp(-rate * ext))
+        fb = float(min(edges[i + 1] * math.exp(rate * ext), 0.45 / dt))
         dur = math.log(fb / fa) / rate
         ex = dict(base, type='sweep', f_start=fa, f_end=fb, duration=dur, logarithmic=True,
                   fade=fade)
@@ -319,9 +322,11 @@ class FrfEstimate:
     blocks: list = field(default_factory=list)
 
 
-def _excited_band(u, dt, level=0.9):
-    """The full-amplitude band of a chirp: the instantaneous frequency (derivative of the analytic
-    signal's phase) where its envelope is within ``level`` of the maximum [Hz]."""
+def _excited_band(u, dt, level=0.9, margin=DEFAULT_MARGIN):
+    """The analysed band of a chirp [Hz]: the instantaneous frequency (derivative of the analytic
+    signal's phase) where its envelope is within ``level`` of the maximum, without the first and
+    last ``margin`` seconds of that part (there the window of the H1 segments reaches into the
+    fade, and at the end the response rings on after the record stops)."""
     z = sps.hilbert(u)
     env = np.abs(z)
     finst = np.diff(np.unwrap(np.angle(z))) / (2 * np.pi * dt)
@@ -329,8 +334,14 @@ def _excited_band(u, dt, level=0.9):
     n = finst.size
     full[: n // 50] = False                  # the analytic signal's own end effects
     full[n - n // 50:] = False
+    k = np.flatnonzero(full)
+    if k.size:
+        m = int(round(margin / dt))
+        full[:k[0] + m] = False
+        full[max(k[-1] + 1 - m, 0):] = False
     if np.count_nonzero(full) < 16:
-        raise ValueError('the excitation has no full-amplitude part')
+        raise ValueError('the excitation has no full-amplitude part longer than twice the '
+                         f'margin of {margin:g} s')
     f = finst[full]
     return float(np.percentile(f, 1)), float(np.percentile(f, 99))
 

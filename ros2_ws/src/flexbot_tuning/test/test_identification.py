@@ -1,0 +1,152 @@
+"""flexbot_tuning.identification: goal validation, the plan, the estimate on records of the
+sampled closed loop of eq 2.7 (nominal J1 in a stable Table 2.1-like loop), the step analysis."""
+import math
+
+import control
+import numpy as np
+import pytest
+from scipy import signal as sps
+
+from flexbot_control.cascade import identification_gains
+from flexbot_control.excitation import sine_by_sine, sine_sweep
+from flexbot_description.linearize import (antiresonance_resonance, discrete_pid_tf,
+                                           two_mass_parameters, two_mass_tf)
+from flexbot_description.params import load_robot_params
+from flexbot_tuning import identification as idf
+
+DT = 0.5e-3
+
+
+@pytest.fixture(scope='module')
+def params():
+    return load_robot_params()
+
+
+def loop(params):
+    tm = two_mass_parameters(params, 0)
+    g = identification_gains(0)
+    g = {'kp': g['kp'].copy(), 'kv': g['kv'].copy(), 'ki': g['ki']}
+    g['kp'][0], g['kv'][0] = 1.0, 0.05
+    P = control.c2d(two_mass_tf(tm, 'theta_m/u'), DT, 'zoh')
+    cl = control.feedback(P, discrete_pid_tf(1.0, 0.05, 0.0, DT))
+    num, den = np.asarray(cl.num[0][0]), np.asarray(cl.den[0][0])
+    num = np.concatenate([np.zeros(den.size - num.size), num])
+    return tm, g, num, den
+
+
+def record(u, g, num, den):
+    th = sps.lfilter(num, den, u)
+    v = np.concatenate([[0.0], np.diff(th)]) / DT
+    z = np.zeros((u.size, 6))
+    sig = {'time': np.arange(u.size) * DT}
+    for k, col in (('excitation', u), ('motor_position', th), ('motor_velocity', v)):
+        a = z.copy()
+        a[:, 0] = col
+        sig[k] = a
+    sig['load_position'] = z.copy()
+    sig['load_position_ref'] = z.copy()
+    return idf.Record('identification:joint_1', 'ok', DT, g, sig)
+
+
+@pytest.mark.parametrize('goal, why', [
+    ({'joint': 'joint_7'}, 'unknown joint'),
+    ({'joint': 'joint_1', 'method': 'x'}, 'unknown method'),
+    ({'joint': 'joint_1', 'f_start': 5.0, 'f_end': 5.0}, 'below f_end'),
+    ({'joint': 'joint_1', 'f_end': 501.0}, 'quarter of the sample rate'),
+    ({'joint': 'joint_3', 'amplitude': 20.5}, 'torque limit'),
+    ({'joint': 'joint_1', 'duration': -3.0}, 'duration'),
+    ({'joint': 'joint_1', 'method': 'sine_by_sine', 'frequencies': [2.0], 'dwell': -1},
+     'dwell'),
+    ({'joint': 'joint_1', 'method': 'sine_by_sine', 'frequencies': []}, 'empty'),
+    ({'joint': 'joint_1', 'method': 'sine_by_sine', 'frequencies': [700.0]}, 'quarter'),
+    ({'joint': 'joint_1', 'posture': 'nowhere'}, 'unknown posture'),
+    ({'joint': 'joint_1', 'posture_positions': [4.0, 0, 0, 0, 0, 0]}, 'joint limits'),
+])
+def test_bad_goals(params, goal, why):
+    with pytest.raises(ValueError, match=why):
+        idf.make_spec(goal, params, DT)
+
+
+def test_defaults_and_posture(params):
+    s = idf.make_spec({'joint': 'joint_2'}, params, DT)
+    assert (s.method, s.f_start, s.f_end, s.duration) == ('sweep', 1.0, 100.0, 180.0)
+    assert s.amplitude == idf.DEFAULT_AMPLITUDE[1]
+    np.testing.assert_allclose(s.posture, params.posture('identification'))
+
+
+def test_sweep_blocks_cover_the_band_at_the_rate(params):
+    s = idf.make_spec({'joint': 'joint_1'}, params, DT)
+    blocks = idf.plan_blocks(s, DT)
+    assert len(blocks) == 12
+    rate = math.log(100.0) / 180.0
+    for b in blocks:
+        ex = b.excitation
+        assert math.log(ex['f_end'] / ex['f_start']) / ex['duration'] == pytest.approx(rate)
+        assert ex['posture'] == [float(x) for x in s.posture]
+    # the analysed part of each block abuts the next
+    u = [sine_sweep(b.excitation['f_start'], b.excitation['f_end'], 1.0,
+                    b.excitation['duration'], DT, 'logarithmic', fade=b.excitation['fade']).u
+         for b in blocks[:3]]
+    bands = [idf._excited_band(x, DT) for x in u]
+    for (lo, hi), b in zip(bands, blocks):
+        assert hi == pytest.approx(b.f_report, rel=0.02)
+    assert bands[0][0] == pytest.approx(1.0, rel=0.02)
+
+
+def test_sweep_estimate_recovers_eq_2_7(params):
+    tm, g, num, den = loop(params)
+    s = idf.make_spec({'joint': 'joint_1', 'f_start': 2.0, 'f_end': 40.0, 'duration': 90.0},
+                      params, DT)
+    recs = []
+    for b in idf.plan_blocks(s, DT):
+        ex = b.excitation
+        u = sine_sweep(ex['f_start'], ex['f_end'], 1.0, ex['duration'], DT, 'logarithmic',
+                       fade=ex['fade']).u
+        recs.append(record(u, g, num, den))
+    res = idf.identify(recs, 'joint_1', 'sweep', tm.N)
+    f_ar, f_r = antiresonance_resonance(tm)
+    assert res.antiresonance[0] == pytest.approx(f_ar, rel=0.01)
+    assert res.resonance[0] == pytest.approx(f_r, rel=0.01)
+    assert res.k_j == pytest.approx(tm.kj, rel=0.03)
+    T = np.asarray(two_mass_tf(tm)(2j * np.pi * res.frequencies)).reshape(-1)
+    e = np.abs(idf.db(res.open_loop / T))
+    assert np.percentile(e, 90) < 0.5
+
+
+def test_sine_by_sine_estimate(params):
+    tm, g, num, den = loop(params)
+    freqs = [3.0, 7.0, 12.0, 25.0]
+    ex = sine_by_sine(freqs, 1.0, DT, dwell=1.0, settle=1.0)
+    rec = record(ex.u, g, num, den)
+    est = idf.estimate_frf([rec], 0, 'sine_by_sine', settle=1.0)
+    np.testing.assert_allclose(est.f, freqs, rtol=1e-3)
+    T = np.asarray(two_mass_tf(tm)(2j * np.pi * est.f)).reshape(-1)
+    assert np.max(np.abs(idf.db(est.G / T))) < 0.1
+
+
+def test_record_with_a_gap_is_refused(params):
+    tm, g, num, den = loop(params)
+    rec = record(np.sin(np.arange(4000) * DT * 20), g, num, den)
+    rec.signals['time'][2000:] += 0.01
+    with pytest.raises(ValueError, match='gap'):
+        idf.identify([rec], 'joint_1', 'sweep', tm.N)
+
+
+def test_step_analysis_on_eq_5_1(params):
+    t = np.arange(6000) * DT
+    wn, z, Jl = 2 * np.pi * 8.3, 0.02, 47.8
+    qref = np.where(t < 0.3, 0.2 * (t / 0.3), 0.2)
+    qref = np.where(t > 1.3, 0.2 - 0.2 * np.clip((t - 1.3) / 0.3, 0, 1), qref)
+    tau = np.clip(t - 0.3, 0, None)
+    wd = wn * np.sqrt(1 - z * z)
+    q = qref + np.where((t > 0.3) & (t < 1.3), 0.01 * np.exp(-z * wn * tau) *
+                        np.cos(wd * tau), 0.0)
+    z6 = np.zeros((t.size, 6))
+    sig = {'time': t, 'excitation': z6, 'motor_position': z6, 'motor_velocity': z6}
+    lp, lr = z6.copy(), z6.copy()
+    lp[:, 0], lr[:, 0] = q, qref
+    sig['load_position'], sig['load_position_ref'] = lp, lr
+    rec = idf.Record('trajectory', 'ok', DT, {}, sig)
+    res = idf.identify([rec], 'joint_1', 'step', 145.0, Jl=Jl)
+    assert res.k_j == pytest.approx(Jl * wn ** 2, rel=0.01)
+    assert res.zeta == pytest.approx(z, rel=0.05)

@@ -1,0 +1,285 @@
+#!/usr/bin/env python3
+"""Identification accuracy against the simulator's truth (issue 11 items 5-6): prints the table
+and writes docs/figures/identification_*.png.
+
+Runs the composed stack (sim, servo, recorder) and the identifier node in this process and sends
+Identify goals through the action, as `ros2 run flexbot_tuning identify` would.  Per joint and
+noise seed: a logarithmic sweep (default 1-100 Hz over 60 s, the paper's rate is 180 s: pass
+--duration 180), sine by sine (J1-J3; 12 frequencies 2-20 Hz by default), the step of sec 5.3
+(J1-J3).  Judged against the truth's eq 2.7 at the identification posture (this script may read
+the truth; the node never does) and printed beside the nominal model's.
+
+    source scripts/env.sh
+    python scripts/identification_table.py                     # J1-J6, seeds 0 1 2
+    python scripts/identification_table.py --joints 1 --seeds 0 --duration 180
+
+Note: the seed is the simulator's noise seed, which draws the IMU noise and biases only (the
+encoders are quantised, not noisy), so the sweep and sine-by-sine estimates repeat bit for bit
+across seeds; the step's IMU source is what the seed moves.
+"""
+import argparse
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'tests'))
+
+FIG_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'docs', 'figures')
+
+
+class IdentificationStack:
+    """Stack + identifier node + action client in one rclpy context (a private domain)."""
+
+    def __init__(self, seed=0, record_dir='/tmp/flexbot_identification', block=15.0,
+                 recorder=True):
+        import rclpy
+        from rclpy.action import ActionClient
+        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        from flexbot_control.servo_node import spin_supervisor
+        from flexbot_control.stack import build_stack
+        from flexbot_msgs.action import Identify
+        from flexbot_tuning.identifier_node import ACTION, IdentifierNode
+        from harness import InProcessGraph, allocate_domain_id
+        self.Identify = Identify
+        self.graph = InProcessGraph(allocate_domain_id())
+        nodes, self.sup = build_stack(self.graph.context, with_recorder=recorder)
+        self.sup.set_parameters([Parameter('seed', value=int(seed))])
+        for n in nodes:
+            self.graph.add(n)
+        self.sup_exec, _ = spin_supervisor(self.sup, self.graph.context)
+        self.graph.nodes.insert(0, self.sup)
+        self.ident = IdentifierNode(context=self.graph.context, parameter_overrides=[
+            Parameter('record_dir', value=record_dir),
+            Parameter('block_duration', value=float(block))])
+        self.cnode = rclpy.create_node('identification_table', context=self.graph.context)
+        self.exec = MultiThreadedExecutor(num_threads=4, context=self.graph.context)
+        self.exec.add_node(self.ident)
+        self.exec.add_node(self.cnode)
+        threading.Thread(target=self.exec.spin, daemon=True).start()
+        self.action = ActionClient(self.cnode, Identify, ACTION)
+        if not self.action.wait_for_server(timeout_sec=10.0):
+            raise RuntimeError('identifier not found')
+
+    def identify(self, verbose=True, **fields):
+        fb = []
+        t0 = time.monotonic()
+
+        def on_fb(m):
+            fb.append(m.feedback)
+            if verbose:
+                f = m.feedback
+                print(f'\r  block {f.block}/{f.block_count} {f.frequency:7.2f} Hz {f.status} '
+                      f'{time.monotonic() - t0:6.1f} s', end='', flush=True)
+        fut = self.action.send_goal_async(self.Identify.Goal(**fields), feedback_callback=on_fb)
+        while not fut.done():
+            time.sleep(0.02)
+        rf = fut.result().get_result_async()
+        while not rf.done():
+            time.sleep(0.05)
+        if verbose:
+            print()
+        return rf.result().result, time.monotonic() - t0
+
+    def close(self):
+        self.exec.shutdown(timeout_sec=2.0)
+        self.ident.destroy_node()
+        self.cnode.destroy_node()
+        self.sup_exec.shutdown(timeout_sec=2.0)
+        self.graph.close()
+
+
+def models(j):
+    from flexbot_description.linearize import two_mass_parameters
+    from flexbot_description.params import load_robot_params
+    from flexbot_sim.truth import load_truth_params
+    return (two_mass_parameters(load_truth_params(), j),
+            two_mass_parameters(load_robot_params(), j))
+
+
+def tf_frf(tm, f):
+    from flexbot_description.linearize import two_mass_tf
+    return np.asarray(two_mass_tf(tm)(2j * np.pi * np.asarray(f))).reshape(-1)
+
+
+def db_error(r, tm, f_max=20.0):
+    f = np.asarray(r.frequencies)
+    H = 10 ** (np.asarray(r.open_loop_magnitude) / 20)
+    m = (f <= f_max) & (f >= 1.0)
+    e = np.abs(20 * np.log10(H[m] / np.abs(tf_frf(tm, f[m]))))
+    return float(np.percentile(e, 90)), float(e.max()), float(np.median(e))
+
+
+def complex_ol(r):
+    return 10 ** (np.asarray(r.open_loop_magnitude) / 20) * \
+        np.exp(1j * np.radians(np.asarray(r.open_loop_phase)))
+
+
+def spread(xs):
+    xs = np.asarray(xs, float)
+    return f'{np.mean(xs):+.2f} ({np.min(xs):+.2f}..{np.max(xs):+.2f})' if xs.size > 1 \
+        else f'{xs[0]:+.2f}'
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--joints', type=int, nargs='*', default=[1, 2, 3, 4, 5, 6])
+    ap.add_argument('--seeds', type=int, nargs='*', default=[0, 1, 2])
+    ap.add_argument('--frf-seeds', type=int, nargs='*', default=None,
+                    help='seeds for the sweep / sine by sine (default: all for J1-J3, the '
+                    'first for J4-J6; they repeat bit for bit, see the module note)')
+    ap.add_argument('--duration', type=float, default=60.0, help='sweep duration [s]')
+    ap.add_argument('--sbs', type=float, nargs='*', default=None,
+                    help='sine-by-sine frequencies [Hz] (default 12 from 2 to 20 Hz)')
+    ap.add_argument('--no-figures', action='store_true')
+    a = ap.parse_args()
+    from flexbot_description.linearize import antiresonance_resonance
+    from flexbot_tuning import identification_plots as ip
+    sbs = a.sbs or [float(f'{f:.3g}') for f in np.geomspace(2.0, 20.0, 12)]
+    rows, frf_keep = [], {}
+    t_all = time.monotonic()
+    for seed in a.seeds:
+        st = IdentificationStack(seed)
+        try:
+            for jn in a.joints:
+                j = jn - 1
+                joint = f'joint_{jn}'
+                truth, nom = models(j)
+                frf_seeds = a.frf_seeds if a.frf_seeds is not None else (
+                    a.seeds if j < 3 else a.seeds[:1])
+                if seed in frf_seeds:
+                    print(f'seed {seed} {joint} sweep {a.duration:g} s')
+                    r, wall = st.identify(joint=joint, method='sweep', duration=a.duration)
+                    rows.append(('sweep', jn, seed, r, wall))
+                    frf_keep.setdefault((jn, 'sweep'), r)
+                    print('  ' + r.message)
+                    if j < 3:
+                        print(f'seed {seed} {joint} sine by sine ({len(sbs)} frequencies)')
+                        r, wall = st.identify(joint=joint, method='sine_by_sine',
+                                              frequencies=sbs, dwell=1.0, settle=0.5)
+                        rows.append(('sine_by_sine', jn, seed, r, wall))
+                        frf_keep.setdefault((jn, 'sine_by_sine'), r)
+                        print('  ' + r.message)
+                if j < 3:
+                    print(f'seed {seed} {joint} step')
+                    r, wall = st.identify(joint=joint, method='step', verbose=False)
+                    rows.append(('step', jn, seed, r, wall))
+                    print('  ' + r.message)
+        finally:
+            st.close()
+    print(f'\nall runs: {time.monotonic() - t_all:.0f} s wall\n')
+    # ------------------------------------------------------------------- the tables
+    print('| joint | method | seeds | antiresonance [Hz] id / truth / nominal (err %) | '
+          'resonance [Hz] id / truth / nominal (err %) | k_j [N m/rad] id / truth / nominal '
+          '(err %) | |dB err| < 20 Hz p90 / max vs truth eq 2.7 | wall [s] |')
+    print('|---|---|---|---|---|---|---|---|')
+    for jn in a.joints:
+        j = jn - 1
+        truth, nom = models(j)
+        ta, tr = antiresonance_resonance(truth)
+        na, nr = antiresonance_resonance(nom)
+        for method in ('sweep', 'sine_by_sine'):
+            rs = [(s, r, w) for m, jj, s, r, w in rows if m == method and jj == jn]
+            if not rs:
+                continue
+            ok = [x for x in rs if x[1].success]
+            if not ok:
+                print(f'| J{jn} | {method} | | failed: {rs[0][1].message} |||||')
+                continue
+            seeds = ' '.join(str(s) for s, _, _ in ok)
+            walls = f'{np.mean([w for _, _, w in ok]):.0f}'
+            errs = [db_error(r, truth) for _, r, _ in ok]
+            dbs = f'{max(e[0] for e in errs):.2f} / {max(e[1] for e in errs):.2f}'
+            if j < 3:
+                ar = [r.antiresonance[0] for _, r, _ in ok]
+                rr = [r.resonance[0] for _, r, _ in ok]
+                kj = [r.parameter_values[r.parameter_names.index('k_j')] for _, r, _ in ok]
+                print(f'| J{jn} | {method} | {seeds} | {np.mean(ar):.3f} / {ta:.3f} / {na:.3f} '
+                      f'({spread([100 * (x / ta - 1) for x in ar])}) | {np.mean(rr):.3f} / '
+                      f'{tr:.3f} / {nr:.3f} ({spread([100 * (x / tr - 1) for x in rr])}) | '
+                      f'{np.mean(kj):.4g} / {truth.kj:.4g} / {nom.kj:.4g} '
+                      f'({spread([100 * (x / truth.kj - 1) for x in kj])}) | {dbs} | {walls} |')
+            else:
+                r = ok[0][1]
+                J = r.parameter_values[r.parameter_names.index('J')]
+                D = r.parameter_values[r.parameter_names.index('D')]
+                vu = r.parameter_values[r.parameter_names.index('valid_up_to')]
+                print(f'| J{jn} | {method} (eq 3.17) | {seeds} | J {J:.4g} / '
+                      f'{truth.reduced_inertia:.4g} / {nom.reduced_inertia:.4g} kg m^2 '
+                      f'({100 * (J / truth.reduced_inertia - 1):+.2f} %) | D {D:.3g} / '
+                      f'{truth.dm:.3g} / {nom.dm:.3g} N m s/rad | first-order model within '
+                      f'1 dB / 10 deg up to {vu:.3g} Hz; truth ar/r {ta:.1f}/{tr:.1f} Hz | '
+                      f'{dbs} | {walls} |')
+    print('\n| joint | seeds | k_j ground truth id / truth (err %) | d_j ground truth id / truth '
+          '(err %) | k_j IMU (err %) | d_j IMU (err %) |')
+    print('|---|---|---|---|---|---|')
+    for jn in a.joints:
+        truth, nom = models(jn - 1)
+        rs = [(s, r) for m, jj, s, r, w in rows if m == 'step' and jj == jn and r.success]
+        if not rs:
+            continue
+        kj = [r.k_j for _, r in rs]
+        dj = [r.d_j for _, r in rs]
+
+        def par(r, n):
+            return r.parameter_values[r.parameter_names.index(n)] if n in r.parameter_names \
+                else np.nan
+        ki = [par(r, 'k_j_imu') for _, r in rs]
+        di = [par(r, 'd_j_imu') for _, r in rs]
+        print(f'| J{jn} | {" ".join(str(s) for s, _ in rs)} | {np.mean(kj):.4g} / '
+              f'{truth.kj:.4g} ({spread([100 * (x / truth.kj - 1) for x in kj])}) | '
+              f'{np.mean(dj):.4g} / {truth.dj:.4g} '
+              f'({spread([100 * (x / truth.dj - 1) for x in dj])}) | '
+              f'{spread([100 * (x / truth.kj - 1) for x in ki])} | '
+              f'{spread([100 * (x / truth.dj - 1) for x in di])} |')
+    if a.no_figures:
+        return
+    os.makedirs(FIG_DIR, exist_ok=True)
+    written = []
+    for jn in a.joints:
+        truth, nom = models(jn - 1)
+        pts = []
+        for method, marker, label in (('sweep', 'o', 'sweep'), ('sine_by_sine', 'x',
+                                                                'sine by sine')):
+            r = frf_keep.get((jn, method))
+            if r is not None and r.success:
+                pts.append((label, r.frequencies, complex_ol(r), marker))
+        if not pts:
+            continue
+        ms = [('truth eq 2.7', truth, 'r--'), ('nominal eq 2.7', nom, 'b:')]
+        rs = frf_keep.get((jn, 'sweep'))
+        if rs is not None and rs.success:
+            from flexbot_tuning.fitting import DampedInertiaFit, TwoMassFit  # noqa: F401
+            vals = dict(zip(rs.parameter_names, rs.parameter_values))
+            if rs.model_name == 'two_mass':
+                from flexbot_description.linearize import TwoMass
+                ms.insert(0, ('fit eq 2.7 (sweep)', TwoMass(vals['J_m'], vals['J_l'],
+                                                            vals['N'], vals['k_j'],
+                                                            vals['d_j'], vals['d_m']), 'k-'))
+            else:
+                J, D = vals['J'], vals['D']
+                ms.insert(0, ('fit eq 3.17 (sweep)',
+                              lambda f, J=J, D=D: 1 / (2j * np.pi * np.asarray(f) * J + D),
+                              'k-'))
+        written.append(ip.bode(os.path.join(FIG_DIR, f'identification_j{jn}.png'),
+                               f'J{jn}: u -> dtheta_m (Fig 2.{8 + jn} shape)', pts, ms,
+                               f_range=(1.0, 100.0)))
+        if jn >= 4 and rs is not None and rs.success:
+            J, D = vals['J'], vals['D']
+            written.append(ip.bode(
+                os.path.join(FIG_DIR, f'identification_wrist_j{jn}.png'),
+                f'J{jn}: measured vs first-order 1/(J s + D) (Fig 3.{2 + jn} shape)',
+                [('sweep', rs.frequencies, complex_ol(rs), 'o')],
+                [('1/(J s + D), fitted 1-8 Hz',
+                  lambda f, J=J, D=D: 1 / (2j * np.pi * np.asarray(f) * J + D), 'k-'),
+                 ('truth eq 2.7', truth, 'r--')], f_range=(1.0, 100.0)))
+    for p in written:
+        print('wrote', os.path.relpath(p))
+
+
+if __name__ == '__main__':
+    main()
