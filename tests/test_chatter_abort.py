@@ -10,8 +10,6 @@ from flexbot_msgs.srv import RunIteration, SetGains, SetTrajectory
 
 from test_stack import Stack
 
-pytestmark = pytest.mark.skip(reason='waiting for the servo hook')
-
 
 def _gains(stack, kv6, force=True):
     from flexbot_control.cascade import TABLE_3_1_INITIAL as g

@@ -36,9 +36,12 @@ def zero_gains():
 
 def run_iteration(core, robot_params, imu_seed=None, robot=None, max_samples=40000,
                   on_sample=None):
-    """Reset a robot at the task's start, arm the core and run the lockstep loop to the end."""
+    """Reset a robot at the task's start, arm the core and run the lockstep loop to the end.
+    The robot is the two-mass plant of eqs 2.9-2.10 without the truth's drive dynamics
+    (current loop, delay, wrist shafts: flexbot_sim.drive): these tests check the servo's
+    control law and its sampled-loop theory, which model exactly that plant."""
     if robot is None:
-        robot = FlexibleJointRobot(robot_params, dt=DT, q0=core.start_posture())
+        robot = FlexibleJointRobot(robot_params, dt=DT, q0=core.start_posture(), drive=False)
     enc = MotorEncoders(robot_params)
     enc.reset(robot.theta)
     imu = ToolImu(robot_params, robot.model, seed=imu_seed) if imu_seed is not None else None
@@ -72,7 +75,8 @@ def test_feedforward_alone_tracks_a_rigid_robot(setup):
         load_coulomb=np.zeros(6), load_damping=np.zeros(6), te_amplitude=np.zeros(6))
     core = ServoCore(p, model, DT, gains=zero_gains())
     core.load_trajectory(traj, 'arc:joint_1')
-    robot = FlexibleJointRobot(rigid, dt=DT, q0=core.start_posture())   # substeps from k_j
+    robot = FlexibleJointRobot(rigid, dt=DT, q0=core.start_posture(),   # substeps from k_j
+                               drive=False)       # an ideal torque source: the feedforward's timing
     robot.set_switches(friction=False, transmission_error=False)
     res, _ = run_iteration(core, rigid, robot=robot)
     assert res['status'] == 'ok', res['message']
@@ -136,7 +140,10 @@ def test_stability_boundary_matches_the_simulated_loop(setup):
     g = TABLE_3_1_INITIAL
     status = {}
     for factor in (0.97, 1.03):
-        core = ServoCore(p, model, DT, gains=g)
+        # the chatter watch off: 3 % inside the boundary the loop rings for longer than the
+        # watch's 0.1 s (practically marginal, which it rightly calls chatter); this test
+        # checks the linear boundary itself
+        core = ServoCore(p, model, DT, gains=g, chatter_level=0.0)
         core.load_trajectory(traj, 'arc:joint_1')
         kv = g['kv'].copy()
         kv[0] = factor * kv0
