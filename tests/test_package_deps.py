@@ -8,8 +8,9 @@ package's own) is mapped to the rosdep key that provides it:
   own key (e.g. rclpy, std_msgs, flexbot_description);
 * a third-party module goes through THIRD_PARTY, an explicit table import -> rosdep key from
   rosdistro's rosdep/python.yaml (checked there: python-control is `python-control-pip`,
-  rosbags `python3-rosbags-pip`, mcap_ros2 `mcap-ros2-support`; `mcap` and `optuna` have no key
-  and are declared by an XML comment `<!-- pip: mcap ... -->` naming the pip package);
+  rosbags `python3-rosbags-pip`, mcap_ros2 `mcap-ros2-support`; `mcap`, `optuna` and `cmaes`
+  have no key and are declared by an XML comment `<!-- pip: mcap ... -->` naming the pip
+  package);
 * the test helpers of the repo's tests/ directory and the modules of the package's own test/
   directory (conftest, helpers) are local, not dependencies.
 Modules under test/ may rely on <test_depend>; every other module (the package's code and its
@@ -42,6 +43,7 @@ THIRD_PARTY = {
     'mcap_ros2': 'mcap-ros2-support',
     'mcap': ('pip', 'mcap'),               # no rosdep key
     'optuna': ('pip', 'optuna'),           # no rosdep key
+    'cmaes': ('pip', 'cmaes'),             # no rosdep key
 }
 # Imports the build type provides (setup.py of an ament_python package).
 BUILD_TYPE = {'setuptools'}
