@@ -21,6 +21,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <exec_depend>python-control-pip</exec_depend>
+  <!-- pip: optuna, cmaes (no rosdep key; the tuner baselines of flexbot_tuning.baselines) -->
   <!-- pip: optuna, cmaes (no rosdep keys; the tuner's comparison baselines) -->
 
   <test_depend>python3-pytest</test_depend>
