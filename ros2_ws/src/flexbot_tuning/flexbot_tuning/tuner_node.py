@@ -309,7 +309,8 @@ class TunerNode(Node):
         self.last_timing = {'wall': wall, 'iterations': len(s.history), 'servo_time': servo,
                             'tuner_time_mean': float(np.mean(own)) if own else math.nan,
                             'tuner_time_max': float(np.max(own)) if own else math.nan,
-                            'round_trips': round_trips}
+                            'round_trips': round_trips, 'tuner_times': own,
+                            'servo_times': [r.servo_time for r in s.history]}
 
     @staticmethod
     def _feedback(cfg, rep):
