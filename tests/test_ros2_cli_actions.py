@@ -367,7 +367,8 @@ def test_topic_info_and_hz(ros_env, processes, graph):
         assert '/test/ticks' in out.splitlines() and '/_action/' not in out, out
 
     def hz():
-        code, out, err = ros2(ros_env, 'topic', 'hz', '/test/ticks', '--duration', '4')
+        # 6 s: the publisher may take a DDS announcement period (3 s) to be matched.
+        code, out, err = ros2(ros_env, 'topic', 'hz', '/test/ticks', '--duration', '6')
         assert code == 0, err
         rates = [float(r) for r in re.findall(r'^average rate: ([0-9.]+)$', out, re.M)]
         windows = [int(w) for w in re.findall(r'window: (\d+)$', out, re.M)]
