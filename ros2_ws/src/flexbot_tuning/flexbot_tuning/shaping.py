@@ -40,7 +40,36 @@ from flexbot_tuning.trajectory_modification import (SingleMass, check_reference_
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
 METHODS = ('modification', 'direct', 'zv', 'zvd')
-ID_STEP = {'amplitude': 0.2, 'rise_time': 0.135, 'hold': 1.0, 'settle': 0.5}
+ID_STEP = {'amplitude': 0.2, 'rise_time': 0.16, 'hold': 1.0, 'settle': 0.5}
+ID_REST = 0.1          # s at rest before the identification step (see Procedure.identify)
+LEAD_IN = 0.1          # s at rest before the desired motion of a shaped run (Procedure.shape)
+START_TAPER = 40       # samples over which a learned torque fades in from 0
+_TAPER = 0.5 - 0.5 * np.cos(np.pi * np.arange(START_TAPER) / START_TAPER)
+
+
+def identification_step(j, q0, dt, amplitude=ID_STEP['amplitude'], rise=ID_STEP['rise_time'],
+                        hold=ID_STEP['hold'], settle=ID_STEP['settle'], rest=0.1):
+    """The motor-side step of the identification (sec 5.4): joint j moves ``amplitude`` [rad]
+    with a constant-acceleration-then-deceleration profile in ``rise`` s (the acceleration jumps,
+    like a step, excite the mode far more than a minimum-jerk move of the same length, for a
+    lower peak torque: 4 instead of 5.77 amplitude / rise^2), after ``rest`` s at rest; holds
+    ``hold`` s, moves back the same way, rests ``settle`` s.  Returns (q, dq, ddq) (T, 6)."""
+    n = int(round((rest + 2 * rise + hold + settle) / dt)) + 1
+    t = np.arange(n) * dt
+    q = np.tile(np.asarray(q0, float), (n, 1))
+    dq = np.zeros((n, 6))
+    ddq = np.zeros((n, 6))
+    a = 4.0 * amplitude / rise ** 2
+    for t0, sgn in ((rest, 1.0), (rest + rise + hold, -1.0)):
+        tau = np.clip(t - t0, 0.0, rise)
+        h = rise / 2
+        first = np.minimum(tau, h)
+        second = np.clip(tau - h, 0.0, h)
+        q[:, j] += sgn * (0.5 * a * first ** 2 + a * h * second - 0.5 * a * second ** 2)
+        dq[:, j] += sgn * (a * first - a * second) * ((t - t0 > 0) & (t - t0 < rise))
+        ddq[:, j] += sgn * a * np.where((t - t0 >= 0) & (t - t0 < h), 1.0,
+                                        np.where((t - t0 >= h) & (t - t0 < rise), -1.0, 0.0))
+    return q, dq, ddq
 
 
 class ShapingError(ValueError):
@@ -301,6 +330,10 @@ class Procedure:
                 best, best_norm = (r, {j: c.u.copy() for j, c in ilcs.items()}), fb.motor_error_norm
             for j, c in ilcs.items():
                 step = c.update(r.motor_ref[:, j] - r.motor[:, j])
+                # the servo holds the robot under the first sample's feedforward between the
+                # sim's reset and the start (ServoCore.arm): a learned torque there would push
+                # it off the start, so the added torque fades in over the first samples
+                c.u[:START_TAPER] *= _TAPER
                 if step.status == 'diverged':
                     raise ShapingError(f'ILC on {JOINT_NAMES[j]} {step.message}; the servo keeps '
                                        'its original feedforward')
@@ -314,15 +347,17 @@ class Procedure:
     # ------------------------------------------------------------------ steps
     def identify(self, j, iterations):
         """ILC on a fast step of joint j from the start posture, then eqs 5.1-5.6."""
-        from flexbot_control.tasks import step_task
+        q, dq, ddq = identification_step(j, self._start_q, self.port.dt, rest=ID_REST)
         p = self.params
-        st = step_task(JOINT_NAMES[j], self._start_q, self.port.dt,
-                       position_lower=p.position_lower, position_upper=p.position_upper,
-                       velocity_limit=p.velocity_limit, **ID_STEP)
-        base = Load(q=st.q, dq=st.dq, ddq=st.ddq, label=f'identification step:{JOINT_NAMES[j]}')
+        if np.any(q[:, j] > p.position_upper[j]):
+            q, dq, ddq = identification_step(j, self._start_q, self.port.dt,
+                                             amplitude=-ID_STEP['amplitude'], rest=ID_REST)
+        # a rest first (ID_REST): the feedforward of the first sample, held while the servo
+        # waits for the start (ServoCore.arm), is then the holding torque
+        base = Load(q=q, dq=dq, ddq=ddq, label=f'identification step:{JOINT_NAMES[j]}')
         first, last, _, norms = self._learn(base, [j], iterations, 'ilc')
         Jl = self.jl(j, self._start_q)
-        t0 = ID_STEP['rise_time'] + 0.01
+        t0 = ID_REST + ID_STEP['rise_time'] + 0.01
         try:
             res = identify_from_step(last.time, last.load[:, j], Jl, source='position',
                                      t_start=t0, t_end=t0 + ID_STEP['hold'] - 0.02)
@@ -408,13 +443,23 @@ class Procedure:
             raise ShapingError('give a task or a trajectory')
         self.original = original
         before, fb = self._run(original, 'evaluate', 1, joints)
-        qd = before.load_ref.copy()
         dt = self.port.dt
+        qd = before.load_ref.copy()
         dqd = original.dq if original.dq is not None else np.gradient(qd, dt, axis=0,
                                                                         edge_order=2)
         ddqd = original.ddq if original.ddq is not None else np.gradient(dqd, dt, axis=0,
                                                                           edge_order=2)
-        self._start_q = qd[0]
+        self._start_q = qd[0].copy()
+        # a lead-in at rest before the desired motion: the shaped motor reference starts moving
+        # before the load must (eq 5.10's correction anticipates), and the servo holds the robot
+        # under the first sample's feedforward until the start (ServoCore.arm), which must be
+        # the holding torque.  The unshaped run is taken as resting there (it starts at rest).
+        k0 = int(round(LEAD_IN / dt))
+        qd, dqd, ddqd = (np.vstack([np.repeat(a[:1], k0, axis=0) * w, a])
+                         for a, w in ((qd, 1.0), (dqd, 0.0), (ddqd, 0.0)))
+        before = Run(before.status, before.message, dt,
+                     *(np.vstack([np.repeat(a[:1], k0, axis=0), a]) for a in (
+                         before.motor_ref, before.motor, before.load_ref, before.load)))
         identified, ilc_norms = [], []
         for i, j in enumerate(joints):
             if k[i] == 0:
@@ -430,8 +475,6 @@ class Procedure:
             models[j] = SingleMass(jl, k[i], d[i], self.N[j])
         shaped, shown, corr, pred, delay = self.shaped_load(goal.method, joints, models, qd,
                                                             dqd, ddqd)
-        if original.task and goal.method in ('modification', 'direct'):
-            shaped.task = original.task        # the servo's own task, its exact derivatives
         if goal.learn_feedforward:
             _, after, u, norms = self._learn(shaped, joints, goal.ilc_iterations, 'ilc', qd)
             shaped.feedforward = u
@@ -446,7 +489,8 @@ class Procedure:
         wins = []
         for i0, i1 in task_windows(_pad(dqd, n), joints, dt):
             wb, wa = np.linalg.norm(e0[i0:i1]), np.linalg.norm(e1[i0:i1])
-            wins.append((i0 * dt, i1 * dt, wb, wa, 100.0 * (wa - wb) / wb if wb > 0 else 0.0))
+            wins.append(((i0 - k0) * dt, (i1 - k0) * dt, wb, wa,
+                         100.0 * (wa - wb) / wb if wb > 0 else 0.0))
         worst = max(wins, key=lambda w: w[2])
         out = Outcome(list(goal.joints), goal.method, k, d, Jl, b, a, red, overall, wins,
                       (worst[0], worst[1], worst[4]), delay, identified, before, after, qd,

@@ -1,0 +1,281 @@
+"""`ros2 run flexbot_tuning shaper`: the input-shaping action /flexbot/shaping/shape (ch. 5).
+
+A thin shell around :mod:`flexbot_tuning.shaping`: the goal becomes a :class:`~flexbot_tuning.
+shaping.Goal`, the servo is driven only through its services (servo/set_trajectory with the
+motor-reference and added-feedforward fields, servo/run_iteration with the signals,
+servo/get_gains; sim/set_payload when the goal sets a payload), feedback goes out once per
+iteration (ILC, identification, evaluation) and the result carries the numbers and the plots
+(:mod:`flexbot_tuning.shaping_plots`).  Cancel stops after the current iteration and loads the
+original task again.  One goal at a time (a second is rejected while one runs).
+"""
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Duration
+from flexbot_msgs.action import Shape
+from flexbot_msgs.srv import GetGains, RunIteration, SetPayload, SetTrajectory
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from flexbot_tuning.shaping import (JOINT_NAMES, Cancelled, Goal, Run, ServoPort, ShapingError,
+                                    shape)
+
+ACTION = '/flexbot/shaping/shape'
+
+
+def trajectory_msg(q, dq, ddq, dt):
+    """A dense JointTrajectory (one point per servo sample, with velocities and accelerations)."""
+    msg = JointTrajectory(joint_names=list(JOINT_NAMES))
+    step = int(round(dt * 1e9))
+    pts = []
+    for k in range(len(q)):
+        ns = k * step
+        pts.append(JointTrajectoryPoint(
+            positions=q[k].tolist(), velocities=dq[k].tolist(), accelerations=ddq[k].tolist(),
+            time_from_start=Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+    msg.points = pts
+    return msg
+
+
+def _flat(cols):
+    return np.ascontiguousarray(np.stack(cols, axis=1), dtype=float).ravel().tolist()
+
+
+class ServicePort(ServoPort):
+    """The servo through its services (blocking calls from the action's thread)."""
+
+    def __init__(self, node, group, dt, timeout):
+        self.node, self.dt, self.timeout = node, float(dt), float(timeout)
+        self.c_traj = node.create_client(SetTrajectory, '/flexbot/servo/set_trajectory',
+                                         callback_group=group)
+        self.c_run = node.create_client(RunIteration, '/flexbot/servo/run_iteration',
+                                        callback_group=group)
+        self.c_gains = node.create_client(GetGains, '/flexbot/servo/get_gains',
+                                          callback_group=group)
+        self.c_payload = node.create_client(SetPayload, '/flexbot/sim/set_payload',
+                                            callback_group=group)
+
+    def call(self, client, request, timeout=None):
+        timeout = self.timeout if timeout is None else timeout
+        if not client.wait_for_service(timeout_sec=min(timeout, 10.0)):
+            raise ShapingError(f'{client.srv_name} is not available')
+        future = client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout):
+            client.remove_pending_request(future)
+            raise ShapingError(f'{client.srv_name} did not answer within {timeout:g} s')
+        return future.result()
+
+    def load(self, what):
+        req = SetTrajectory.Request()
+        if what.task:
+            req.task = what.task
+        else:
+            req.trajectory = trajectory_msg(what.q, what.dq, what.ddq, self.dt)
+        if what.motor_reference:
+            js = sorted(what.motor_reference)
+            req.motor_reference_joints = [JOINT_NAMES[j] for j in js]
+            for i, field in enumerate(('motor_reference', 'motor_reference_velocity',
+                                       'motor_reference_acceleration')):
+                setattr(req, field, _flat([what.motor_reference[j][i] for j in js]))
+        if what.feedforward:
+            js = sorted(what.feedforward)
+            req.feedforward_joints = [JOINT_NAMES[j] for j in js]
+            req.feedforward_torque = _flat([what.feedforward[j] for j in js])
+        r = self.call(self.c_traj, req)
+        if not r.success:
+            raise ShapingError(f'servo refused {what.label or what.task}: {r.message}')
+        return r.samples
+
+    def run(self):
+        r = self.call(self.c_run, RunIteration.Request(return_signals=True),
+                      timeout=self.timeout + 60.0)
+        s = r.signals
+        n = len(s.time)
+
+        def a(x):
+            return np.asarray(x, dtype=float).reshape(n, 6) if n else np.zeros((0, 6))
+        return Run(r.result.status, r.message, self.dt, a(s.motor_position_ref),
+                   a(s.motor_position), a(s.load_position_ref), a(s.load_position),
+                   a(s.feedforward))
+
+    def gains(self):
+        r = self.call(self.c_gains, GetGains.Request())
+        g = {k: np.zeros(6) for k in ('kp', 'kv', 'ki')}
+        for item in r.gains:
+            j = JOINT_NAMES.index(item.name)
+            for k in g:
+                g[k][j] = getattr(item, k)
+        return g
+
+    def set_payload(self, mass):
+        r = self.call(self.c_payload, SetPayload.Request(mass=float(mass)))
+        if not r.success:
+            raise ShapingError(f'payload refused: {r.message}')
+
+
+class ShaperNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('shaper', **kwargs)
+        d = ParameterDescriptor
+        self.declare_parameter('rate', 2000.0, d(description='servo sample rate [Hz]',
+                                                 read_only=True))
+        self.declare_parameter('params_file', '', d(
+            description='nominal robot model (J_l per posture, gear ratios, limits); empty = '
+            'flexbot_description config/m16ib20_nominal.yaml', read_only=True))
+        self.declare_parameter('service_timeout', 30.0, d(
+            description='wall-clock limit of one servo service call [s] (run_iteration: '
+            'this + 60 s)'))
+        self.declare_parameter('plot_dir', '', d(
+            description='directory for the plots of each goal (empty = no plots)'))
+        from flexbot_description.model import build_model
+        from flexbot_description.params import load_robot_params
+        self.params = load_robot_params(self.get_parameter('params_file').value or None)
+        self.model = build_model(self.params)
+        self.dt = 1.0 / float(self.get_parameter('rate').value)
+        self.group = ReentrantCallbackGroup()
+        self.port = ServicePort(self, self.group, self.dt,
+                                self.get_parameter('service_timeout').value)
+        self._busy = threading.Lock()
+        self.server = ActionServer(self, Shape, ACTION, execute_callback=self.execute,
+                                   goal_callback=self.on_goal, cancel_callback=self.on_cancel,
+                                   callback_group=self.group)
+        self.get_logger().info(f'shaper ready: {ACTION}')
+
+    def on_goal(self, goal):
+        if self._busy.locked():
+            self.get_logger().warn('goal rejected: a shaping goal is running')
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def on_cancel(self, handle):
+        return CancelResponse.ACCEPT
+
+    def execute(self, handle):
+        with self._busy:
+            return self._execute(handle)
+
+    def _execute(self, handle):
+        g = handle.request
+        result = Shape.Result()
+        t_wall = time.monotonic()
+        model = self.model
+
+        def feedback(fb):
+            msg = Shape.Feedback(phase=fb.phase, iteration=int(fb.iteration),
+                                 motor_error_norm=float(fb.motor_error_norm),
+                                 load_error_norm=float(fb.load_error_norm), message=fb.message)
+            handle.publish_feedback(msg)
+        try:
+            goal = Goal(list(g.joints), task=g.task, k_j=list(g.k_j), d_j=list(g.d_j),
+                        ilc_iterations=int(g.ilc_iterations), method=g.method or 'modification',
+                        learn_feedforward=bool(g.learn_feedforward), apply=bool(g.apply),
+                        start_positions=list(g.start_positions) or None)
+            if g.posture and goal.start_positions is None:
+                try:
+                    goal.start_positions = list(self.params.posture(g.posture))
+                except (KeyError, ValueError) as exc:
+                    raise ShapingError(f'unknown posture {g.posture!r}: {exc}') from exc
+            if not g.task:
+                if not g.trajectory.points:
+                    raise ShapingError('give a task or a trajectory')
+                from flexbot_control.trajectory import from_joint_trajectory_msg
+                p = self.params
+                try:
+                    tr = from_joint_trajectory_msg(g.trajectory, self.dt,
+                                                   position_lower=p.position_lower,
+                                                   position_upper=p.position_upper,
+                                                   velocity_limit=p.velocity_limit)
+                except ValueError as exc:
+                    raise ShapingError(f'trajectory refused: {exc}') from exc
+                goal.q, goal.dq, goal.ddq = tr.q, tr.dq, tr.ddq
+            if g.payload_mass >= 0:
+                if not g.payload_mass <= 20.0:
+                    raise ShapingError(f'payload_mass must be 0 ... 20 kg (or negative to '
+                                       f'leave it), got {g.payload_mass}')
+                from flexbot_description.model import build_model
+                self.port.set_payload(g.payload_mass)
+                model = build_model(self.params, payload_mass=float(g.payload_mass))
+            out = shape(self.port, self.params, model, goal, feedback,
+                        cancelled=lambda: handle.is_cancel_requested)
+        except Cancelled:
+            handle.canceled()
+            result.success = False
+            result.message = 'cancelled after the current iteration; the original task is ' \
+                             'loaded again'
+            self.get_logger().info(result.message)
+            return result
+        except ShapingError as exc:
+            handle.abort()
+            result.success, result.message = False, str(exc)
+            self.get_logger().warn(f'shaping failed: {exc}')
+            return result
+        except Exception as exc:  # noqa: BLE001 - report, stay alive
+            handle.abort()
+            result.success, result.message = False, f'shaping failed: {type(exc).__name__}: {exc}'
+            self.get_logger().error(result.message)
+            return result
+        nan = [float('nan')] * len(out.joints)
+        result.success = True
+        result.k_j = [float(x) for x in out.kj]
+        result.d_j = [float(x) for x in out.dj]
+        result.load_error_before = out.load_error_before.tolist()
+        result.load_error_after = out.load_error_after.tolist()
+        result.imu_error_before = nan        # not estimated (see the README)
+        result.imu_error_after = nan
+        result.reduction = out.reduction.tolist()
+        result.worst_window_start, result.worst_window_end, result.worst_window_change = \
+            (float(x) for x in out.worst_window)
+        result.window_start = [float(w[0]) for w in out.windows]
+        result.window_end = [float(w[1]) for w in out.windows]
+        result.window_change = [float(w[4]) for w in out.windows]
+        result.added_delay = float(out.added_delay)
+        result.ilc_error_norms = [float(x) for x in out.ilc_norms]
+        plot_dir = g.plot_dir or self.get_parameter('plot_dir').value
+        if plot_dir:
+            try:
+                from flexbot_tuning.shaping_plots import write_plots
+                result.plot_paths = write_plots(out, os.path.expanduser(plot_dir), model)
+            except Exception as exc:  # noqa: BLE001 - plots are extra
+                self.get_logger().warn(f'plots not written: {exc}')
+        result.message = out.message + (' (applied)' if goal.apply else '') + \
+            f'; {time.monotonic() - t_wall:.1f} s wall'
+        handle.succeed()
+        self.get_logger().info(result.message)
+        return result
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    try:
+        node = ShaperNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        rclpy.logging.get_logger('shaper').fatal(f'cannot start: {exc}')
+        return 2
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
