@@ -79,7 +79,13 @@ def main():
                          float(first), float(last), float(best),
                          f'{100 * (last - first) / first:+.1f} %',
                          int(r.non_ok_iterations), int(r.refused_steps), f'{wall:.0f} s'])
-            summary.append(f'{name}: ' + '; '.join(dirs) + f'; {r.message}')
+            tm = g.tuner.last_timing
+            own = np.array(tm['tuner_times']) * 1e3
+            summary.append(f'{name}: ' + '; '.join(dirs) + f'; {r.message}; wall {wall:.0f} s, '
+                           f'in run_iteration {sum(tm["servo_times"]):.0f} s, tuner\'s own time '
+                           f'per iteration mean {own.mean():.1f} ms / p90 '
+                           f'{np.percentile(own, 90):.1f} ms (quick servo calls '
+                           f'{1e3 * tm["round_trips"] / len(own):.1f} ms of it)')
             print(f'{name} done in {wall:.0f} s: perf {first:.5g} -> {last:.5g}', flush=True)
     finally:
         g.close()

@@ -141,14 +141,14 @@ def test_a_short_tune_lowers_the_cost_and_leaves_the_final_gains(tg):
     r = res.result
     assert r.success, r.message
     assert [f.iteration for f in feedback] == list(range(1, 13))
-    assert all(s == 'ok' for s in r.status), r.status
+    assert all(s == 'ok' for s in r.status), (r.status, r.performance_cost)
     assert r.non_ok_iterations == 0
     assert len(r.cost) == len(r.performance_cost) == len(r.barrier) == 12
     assert len(r.gains) == 12 * 3 and r.gain_joint_names == ['joint_1']
     perf = np.array(r.performance_cost)
     assert np.all(np.isfinite(perf)) and np.all(np.array(r.barrier) > 0)
     np.testing.assert_allclose(r.cost, perf + np.array(r.barrier))
-    assert perf[-1] < perf[0], perf          # the final gains do better than Table 3.1's
+    assert perf[-1] < perf[0], (perf, r.gains)   # the final gains beat Table 3.1's
     fin = r.final_gains[0]
     assert tg.gains() == pytest.approx((fin.kp, fin.kv, fin.ki), rel=1e-12)
     # the final iteration ran exactly the final gains

@@ -132,6 +132,21 @@ class ServoClient:
         return bool(r.success), r.message
 
     def run_iteration(self, return_signals=False):
+        """One iteration; a servo busy with another iteration (seen once in ~10 test runs:
+        a run_iteration request taken a second time after it was answered, so our next one
+        found the servo running) is asked again every 0.5 s until iteration_timeout."""
+        end = time.monotonic() + self.iteration_timeout
+        while True:
+            data = self._run_once(return_signals)
+            if not (data.not_run and 'already running' in data.message):
+                return data
+            if time.monotonic() > end:
+                raise ServoError(f'the servo stayed busy with another iteration for '
+                                 f'{self.iteration_timeout:g} s')
+            self.node.get_logger().warn(f'servo/run_iteration: {data.message}; asking again')
+            time.sleep(0.5)
+
+    def _run_once(self, return_signals):
         client = self.c_run
         deadline = time.monotonic() + self.servo_wait
         if not self._available(client, deadline):
@@ -199,6 +214,10 @@ class TunerNode(Node):
                                       read_only=True))
         dp('window', DEFAULT_WINDOW, _desc('N of eq 3.8: iterations in the gradient '
                                            'estimate\'s window (a goal needs N + 2 iterations)'))
+        dp('max_relative_step', 0.1, _desc('largest relative change of a gain in one ESC '
+                                           'update (check [2] of the step-size tree; 0 = off)'))
+        dp('outlier_ratio', 5.0, _desc('an ok iteration costing more than this times J(x_1) '
+                                       'is treated as not ok'))
         dp('inner_bandwidth', 50.0, _desc('default velocity-loop bandwidth of '
                                           'tuning/initial_gains [rad/s]'))
         dp('outer_bandwidth', 10.0, _desc('default position-loop bandwidth of '
@@ -265,7 +284,10 @@ class TunerNode(Node):
             cfg = self._config(goal_handle.request)
             run = EscTuning(cfg, self.servo, [self.model(j) for j in cfg.joints],
                             float(self.get_parameter('sample_time').value),
-                            int(self.get_parameter('barrier_points').value))
+                            int(self.get_parameter('barrier_points').value),
+                            max_relative_step=float(
+                                self.get_parameter('max_relative_step').value) or None,
+                            outlier_ratio=float(self.get_parameter('outlier_ratio').value))
             run.start()
         except (TuneError, ServoError, ValueError) as exc:
             result.success, result.message = False, f'goal refused, nothing changed: {exc}'

@@ -24,7 +24,12 @@ A run of ``iterations`` task iterations (the budget counts every iteration, run 
    seeker restarts from its last good centre with a smaller alpha_0
    (:meth:`~flexbot_tuning.esc.ExtremumSeeker.tell_unstable`).  An iteration that comes back
    not ok (unstable, limit, timeout, aborted) does the same, and the servo gets the last gains
-   that ran ok at once; ``on_unstable`` = ``stop`` ends the run there instead.
+   that ran ok at once; ``on_unstable`` = ``stop`` ends the run there instead.  An iteration
+   the servo calls ok but whose cost exceeds ``outlier_ratio`` (5) times J(x_1) is treated the
+   same way (status ``outlier``): one such spike in the band-passed cost otherwise dominates
+   the gradient for a whole window (seen on the sim: a 1500x spike moved Kv by -60 % in one
+   update).  And no update moves a gain by more than ``max_relative_step`` (10 %, the
+   perturbation amplitude: eq 3.9's small-step assumption; check [2] of the step-size tree).
 4. Iteration N runs the final centre x_N unperturbed: the final gains are measured, never
    guessed.  :meth:`EscTuning.finish` then leaves on the servo the final gains (apply_final,
    when that iteration was ok), else the best gains that ran ok (cancel, stop, a failed final
@@ -67,6 +72,7 @@ MODES = ('pid', 'dob')
 ON_UNSTABLE = ('continue', 'stop')
 OK = 'ok'
 REFUSED = 'refused'
+OUTLIER = 'outlier'
 GAIN_KEYS = ('kp', 'kv', 'ki')
 # task name meaning: run the trajectory the servo has loaded (e.g. an explicit one sent with
 # servo/set_trajectory); the tuner does not send a task then, and cannot re-send it to a
@@ -323,6 +329,7 @@ class EscTuning:
 
     def __init__(self, config: TuneConfig, servo: ServoPort, models, dt: float = 5e-4,
                  barrier_points: int = 600, n_max: int = 12,
+                 max_relative_step: Optional[float] = 0.1, outlier_ratio: float = 5.0,
                  clock: Callable[[], float] = time.perf_counter):
         self.cfg = config
         self.servo = servo
@@ -332,6 +339,8 @@ class EscTuning:
         self.dt = float(dt)
         self.barrier_points = int(barrier_points)
         self.n_max = int(n_max)
+        self.max_relative_step = max_relative_step
+        self.outlier_ratio = float(outlier_ratio)
         self.clock = clock
         self.history: list[IterationReport] = []
         self.seeker: Optional[ExtremumSeeker] = None
@@ -466,7 +475,8 @@ class EscTuning:
         self.sigma0, self.gamma = np.array(s0), np.array(gam)
         self.barrier = Barrier(self.models, self.sigma0, self.gamma, self.dt,
                                self.barrier_points)
-        rule = StepSizeRule(self.barrier, n_max=self.n_max)
+        rule = StepSizeRule(self.barrier, n_max=self.n_max,
+                            max_relative_step=self.max_relative_step)
         self.seeker = ExtremumSeeker(self.x1, amplitudes=cfg.amplitudes,
                                      frequencies=cfg.frequencies, b=cfg.b, window=cfg.window,
                                      alpha0=cfg.alpha0, alpha_r=cfg.alpha_r,
@@ -499,6 +509,13 @@ class EscTuning:
         perf = load_perf = math.nan
         b_val = math.nan
         alpha = 0.0
+        if status == OK and kind != 'initial' and self.seeker is not None:
+            p = performance_cost(data, cfg.joints, cfg.cost_side, cfg.w1, cfg.w2, self._gear())
+            if p > self.outlier_ratio * self.seeker.J1:
+                status = OUTLIER
+                note = (f'performance cost {p:.6g} > {self.outlier_ratio:g} J(x_1) = '
+                        f'{self.outlier_ratio * self.seeker.J1:.6g}: treated as not ok '
+                        '(kept out of the gradient)')
         if status == OK:
             perf = performance_cost(data, cfg.joints, cfg.cost_side, cfg.w1, cfg.w2,
                                     self._gear())

@@ -19,7 +19,9 @@ class FakeServo:
     """A servo whose joint_1 cost is a quadratic bowl in relative gains; Kv above `kv_bad`
     comes back unstable; `restart_at` iteration: the servo forgets its task once."""
 
-    def __init__(self, kv_bad=math.inf, refuse_kv=math.inf, restart_at=None, w=(1.0, 0.3)):
+    def __init__(self, kv_bad=math.inf, refuse_kv=math.inf, restart_at=None, w=(1.0, 0.3),
+                 spike_at=()):
+        self.spike_at = set(spike_at)
         self.gains = {f'joint_{i}': (10.0, 0.2, 0.1) for i in range(1, 7)}
         self.gains['joint_1'] = X1
         self.mode = 'pid'
@@ -63,6 +65,8 @@ class FakeServo:
         if g[1] > self.kv_bad:
             return T.IterationData('unstable', 'diverged', len(self.runs))
         c1 = 300.0 * (1.0 + 2.0 * np.sum(((g - OPT) / np.array(X1)) ** 2))
+        if len(self.runs) in self.spike_at:
+            c1 *= 1000.0
         return T.IterationData('ok', '', len(self.runs), T.JOINT_NAMES,
                                (c1, 50, 40, 5, 1, 1), (c1 * 1.1, 60, 50, 6, 1, 1),
                                self.w[0], self.w[1])
@@ -224,3 +228,13 @@ def test_iterations_to_fraction():
     assert T.iterations_to_fraction([10, 9, 5, 6, 1, 2]) == 5
     assert T.iterations_to_fraction([10, 1, 9, 9]) == 2
     assert T.iterations_to_fraction([10, 11]) is None
+
+
+def test_a_cost_spike_is_kept_out_of_the_gradient_and_steps_stay_small():
+    servo = FakeServo(spike_at={12})
+    run, s = run_all(cfg(iterations=45), servo)
+    assert s.history[11].status == 'outlier' and s.non_ok_iterations == 1
+    c = np.array([h.centre for h in s.history])
+    steps = np.abs(np.diff(c, axis=0)) / c[:-1]
+    assert steps.max() <= 0.1 + 1e-12
+    assert s.history[-1].performance < s.history[0].performance
