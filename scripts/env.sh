@@ -1,6 +1,8 @@
 # Enter the FlexBot environment in this shell:   source scripts/env.sh
 # (run ./scripts/setup once first; ./scripts/demo and ./scripts/test do it for you).
-# Afterwards `ros2 run`, `ros2 topic list|echo`, `ros2 service list|call`, `ros2 interface show`
+# Afterwards `ros2 run`, `ros2 topic list|echo|hz|info`, `ros2 service list|call`,
+# `ros2 action list|info|send_goal`, `ros2 node list`, `ros2 param list|get|set`, `ros2 bag ...`,
+# `ros2 interface show`
 # work, with the real ros2cli where ROS is installed and the fallback tools/ros2 elsewhere.
 _flexbot_root="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")/.." && pwd)"
 if [[ ! -x "$_flexbot_root/.venv/bin/python" || ! -f "$_flexbot_root/ros2_ws/install/setup.bash" ]]; then
