@@ -141,6 +141,7 @@ def main(argv=None):
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     code = 1
+    client = None
     try:
         client = ActionClient(node, Tune, '/flexbot/tuning/tune')
         if not client.wait_for_server(timeout_sec=a.server_timeout):
@@ -181,9 +182,12 @@ def main(argv=None):
         print(summary_text(r))
         code = 0 if r.success else 1
     finally:
+        rclpy.try_shutdown()          # ends the executor's spin
+        spin.join(timeout=5.0)
         ex.shutdown(timeout_sec=1.0)
+        if client is not None:
+            client.destroy()
         node.destroy_node()
-        rclpy.try_shutdown()
     return code
 
 
