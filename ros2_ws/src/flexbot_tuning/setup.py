@@ -10,6 +10,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        # node components by name (flexbot_runtime.components): `stack --with-tuning`
+        ('share/ament_index/resource_index/flexbot_components',
+         ['resource/components/' + package_name]),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -633,7 +633,7 @@ class ServoSupervisor(Node):
         self.p_status.publish(s)
 
 
-def spin_supervisor(supervisor, context=None):
+def spin_supervisor(supervisor, context=None, num_threads=3, name='servo-supervisor'):
     """Spin the supervisor on its own MultiThreadedExecutor in a daemon thread.
 
     The loop thread runs Python flat out in lockstep; the supervisor's work (stability checks,
@@ -643,10 +643,10 @@ def spin_supervisor(supervisor, context=None):
     thread asks for the GIL."""
     import sys
     sys.setswitchinterval(5e-4)
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    executor = MultiThreadedExecutor(num_threads=num_threads, context=context)
     executor.add_node(supervisor)
     thread = threading.Thread(target=_spin_quietly, args=(executor,), daemon=True,
-                              name='servo-supervisor')
+                              name=name)
     thread.start()
     return executor, thread
 
@@ -658,13 +658,18 @@ def _spin_quietly(executor):
         pass
 
 
-def spin_loop_process(loop_nodes, supervisor, ready_message=None):
+def spin_loop_process(loop_nodes, supervisor, ready_message=None, side_nodes=()):
     """The body of the servo and stack processes: the supervisor on its own executor thread,
     `loop_nodes` on one EventsExecutor in this thread until the context shuts down (Ctrl-C,
-    SIGTERM), then everything torn down. Returns the exit code 0."""
+    SIGTERM), then everything torn down. ``side_nodes`` (the tuning nodes composed with
+    ``stack --with-tuning``) each get a MultiThreadedExecutor thread of their own: their long
+    actions block a thread while they wait for the supervisor's services. Returns 0."""
     sup_exec = None
+    side_execs = []
     try:
         sup_exec, _ = spin_supervisor(supervisor)
+        for n in side_nodes:
+            side_execs.append(spin_supervisor(n, num_threads=4, name=n.get_name())[0])
         executor = make_loop_executor()
         for n in loop_nodes:
             executor.add_node(n)
@@ -674,9 +679,11 @@ def spin_loop_process(loop_nodes, supervisor, ready_message=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for ex in side_execs:
+            ex.shutdown(timeout_sec=1.0)
         if sup_exec is not None:
             sup_exec.shutdown(timeout_sec=1.0)
-        for n in [supervisor] + list(reversed(loop_nodes)):
+        for n in list(side_nodes) + [supervisor] + list(reversed(loop_nodes)):
             try:
                 n.destroy_node()
             except Exception:  # noqa: BLE001 - shutting down

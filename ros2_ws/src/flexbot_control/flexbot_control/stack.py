@@ -8,8 +8,11 @@ read, update and write of a hardware interface (``--coupling direct``); every to
 published, the motor command included, so observers and the recorder see what separate
 processes would send. ``--coupling topics`` makes the servo answer over the topics instead (an
 in-process DDS round trip per sample). The servo's supervision node (its services) spins on its
-own executor thread, as in the separate `servo` executable. Topics, services and parameters are
-the same as with the separate processes; parameters go to the node they belong to, e.g.
+own executor thread, as in the separate `servo` executable. ``--with-tuning`` also composes the
+tuner, identifier and shaper nodes of flexbot_tuning (loaded by their registered component
+names, each on its own executor thread); without it they run as their own `ros2 run
+flexbot_tuning ...` processes against the stack. Topics, services and parameters are the same
+as with the separate processes; parameters go to the node they belong to, e.g.
     ros2 run flexbot_control stack --ros-args -p sim:mode:=lockstep -p servo:w2:=0.3
 """
 import sys
@@ -22,6 +25,10 @@ from flexbot_runtime.components import ComponentNotFound, load_component
 # the simulator, loaded by its registered name (flexbot_runtime.components): flexbot_control
 # does not depend on flexbot_sim, and the servo runs where no simulator is installed
 SIM_COMPONENT = 'flexbot_sim::SimNode'
+# the tuning nodes of `stack --with-tuning`, likewise by name (flexbot_tuning depends on
+# flexbot_control, not the reverse)
+TUNING_COMPONENTS = ('flexbot_tuning::TunerNode', 'flexbot_tuning::IdentifierNode',
+                     'flexbot_tuning::ShaperNode')
 
 
 COUPLINGS = ('direct', 'topics')
@@ -89,6 +96,8 @@ def main(args=None):
                         help='record every topic to this MCAP file or directory from the start')
     parser.add_argument('--no-recorder', action='store_true',
                         help='compose without the recorder node')
+    parser.add_argument('--with-tuning', action='store_true',
+                        help='also compose the tuner, identifier and shaper nodes')
     parser.add_argument('--coupling', choices=COUPLINGS, default='direct',
                         help='direct: the sim hands each sample to the servo in process '
                         '(default, the fast path); topics: over /flexbot/motor/encoders and '
@@ -103,10 +112,14 @@ def main(args=None):
     try:
         nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,
                                         record=opts.record, coupling=opts.coupling)
-    except ComponentNotFound as exc:            # no simulator installed: say so, exit 2
-        rclpy.logging.get_logger('stack').fatal(
-            f'cannot start: {exc}. The stack composes the simulator with the servo; without '
-            'it run the servo alone: ros2 run flexbot_control servo')
+        side = [load_component(name)() for name in TUNING_COMPONENTS] \
+            if opts.with_tuning else []
+    except ComponentNotFound as exc:            # a component not installed: say so, exit 2
+        hint = ('The stack composes the simulator with the servo; without it run the servo '
+                'alone: ros2 run flexbot_control servo' if SIM_COMPONENT in str(exc) else
+                '--with-tuning composes the flexbot_tuning nodes: build flexbot_tuning or run '
+                'the stack without --with-tuning')
+        rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}. {hint}')
         rclpy.try_shutdown()
         return 2
     except ValueError as exc:                   # a bad parameter: say which, exit 2
@@ -116,7 +129,9 @@ def main(args=None):
     return spin_loop_process(
         nodes, supervisor,
         'stack ready: ' + ', '.join(n.get_name() for n in nodes)
-        + f' on one EventsExecutor ({opts.coupling} coupling); servo_supervisor on its own')
+        + f' on one EventsExecutor ({opts.coupling} coupling); servo_supervisor on its own'
+        + (f'; {", ".join(n.get_name() for n in side)} on theirs' if side else ''),
+        side_nodes=side)
 
 
 if __name__ == '__main__':
