@@ -1,0 +1,751 @@
+"""Table 4.1: the stable gain ranges of the DOB framework vs the plain PID, by analysis and by
+simulated iterations (``ros2 run flexbot_tuning dob_range --joint joint_4``).
+
+For one joint, each gain of C_t (Kp_t, Kv_t, Ki_t) is varied on its own over several decades,
+the other two at C's values (C = Table 3.1's initial gains, eq 4.9), as Table 4.1 lays it out.
+For every value:
+
+(a) **analysis**: eq 4.7 with the checks of sec 4.3 (flexbot_tuning.dob_analysis.gain_axis_range)
+    on the NOMINAL two-mass joint at the identification posture, continuous and sampled; the
+    analysis range is where both guarantee stability (its ends refined by bisection);
+(b) **DOB simulated**: a real iteration of the task (``arc:<joint>``, 2.5 s) on the composed stack
+    (flexbot_control.stack, the simulated TRUTH robot) in DOB mode (servo/set_mode dob with C_t,
+    Q of eq 4.11 at 20 Hz);
+(c) **PID simulated**: the same iteration with those gains in the plain P-PI cascade
+    (servo/set_gains force=true in pid mode).
+
+The simulated verdict (:func:`judge`): an iteration is **stable** when
+  1. the servo ends it ``ok`` (not ``unstable``: load error beyond 0.2 rad, torque saturated for
+     0.25 s, or the servo's own chatter abort once it has one; not ``limit``), and
+  2. no joint's motor torque meets flexbot_control.chatter's definition anywhere in the iteration
+     (first-difference RMS above 1 % of the torque limit over 10 ms blocks for 0.1 s in a row:
+     a sustained oscillation of a few hundred Hz), and
+  3. at rest after the motion (the task's last 0.5 s) the joint neither chatters (first-difference
+     RMS of its torque <= 1 % of the limit, chatter.tail_level) nor oscillates with a growing
+     envelope (the RMS of the motor position error over the last 0.25 s is not more than 1.5 x
+     that of the 0.25 s before while above 1e-4 rad motor side, 15 encoder counts: a slow
+     instability that the 0.2 rad abort has not reached within the task).
+Otherwise it is ``unstable`` / ``chatter`` / ``growing`` with the reason.
+
+Iterations are independent (each resets the sim to the task start with the same noise seed), so
+they may run in parallel stacks, one per process on its own ROS domain (``--workers``); the
+results are identical to a serial run (tests/test_dob_range.py).
+
+``--serve``: instead of the study, serve ``/flexbot/tuning/check_dob`` (flexbot_tuning.dob_service)
+from this node until Ctrl-C (the tuner node hosts the same service when it runs).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+AXES = ('kp', 'kv', 'ki')
+LABEL = {'kp': 'Kp', 'kv': 'Kv', 'ki': 'Ki'}
+UNIT = {'kp': '1/s', 'kv': 'N m s/rad', 'ki': 'N m/rad'}
+# Table 4.1 as printed (J4 only in the text's discussion; the other rows as the table gives them)
+TABLE_4_1 = {
+    'joint_4': {'dob': {'kp': (0.06, 305.0), 'kv': (0.03, 1.02), 'ki': (0.0, 10.4)},
+                'pid': {'kp': (10.0, 20.0), 'kv': (None, 0.25), 'ki': (None, None)}},
+}
+REST_WINDOW = 0.5          # s at the end of the task (arc: the settle after the motion)
+GROWTH_RATIO = 1.5
+GROWTH_FLOOR = 1e-4        # rad, motor side
+DEFAULT_GRID = {'kp': (-2.0, 3.0), 'kv': (-1.5, 2.0), 'ki': (-2.0, 3.0)}   # decades around C
+
+
+# ---- the grid and the verdicts (pure) -----------------------------------------------------------
+def gain_grid(c_value, axis, decades=None, per_decade=2.0):
+    """C's value times 10^k on ``per_decade`` points per decade over ``decades`` (lo, hi) below
+    and above it (C's value itself included), plus 0 for Kp and Ki (C_t may have them zero)."""
+    lo, hi = DEFAULT_GRID[axis] if decades is None else decades
+    n_lo, n_hi = int(round(-lo * per_decade)), int(round(hi * per_decade))
+    k = np.arange(-n_lo, n_hi + 1) / float(per_decade)
+    vals = float(c_value) * 10.0 ** k
+    if axis != 'kv':
+        vals = np.concatenate([[0.0], vals])
+    return vals
+
+
+@dataclass(frozen=True)
+class Job:
+    mode: str            # 'dob' or 'pid'
+    axis: str
+    value: float
+
+
+@dataclass
+class SimVerdict:
+    stable: bool
+    verdict: str         # ok | unstable | limit | chatter | growing | error
+    status: str          # the servo's status
+    detail: str
+    cost: float = float('nan')
+    samples: int = 0
+    rest_level: float = float('nan')
+    rest_freq_hz: float = float('nan')
+
+
+def judge(status, message, torque, position_error, joint, dt, torque_limit, cost=float('nan'),
+          rest_window=REST_WINDOW):
+    """The simulated verdict of the module docstring from one iteration's status and signals:
+    ``torque`` (T, 6) [N m], ``position_error`` (T,) motor-side error of the joint [rad],
+    ``torque_limit`` (6,).  Returns a :class:`SimVerdict`."""
+    from flexbot_control.chatter import LEVEL, detect, tail_level
+    torque = np.asarray(torque, float)
+    samples = int(torque.shape[0])
+    if status in ('unstable', 'limit'):
+        return SimVerdict(False, status, status, message, cost, samples)
+    if status != 'ok':
+        return SimVerdict(False, 'error', status, message, cost, samples)
+    lim = np.asarray(torque_limit, float)
+    chat, first, _ = detect(torque, dt, lim)
+    n_rest = int(round(rest_window / dt))
+    if samples < max(8, n_rest):
+        return SimVerdict(False, 'error', status, f'only {samples} samples returned', cost,
+                          samples)
+    lv, f = tail_level(torque[:, joint], dt, lim[joint], start=samples - n_rest)
+    lv, f = float(lv[0]), float(f[0])
+    if chat.any():
+        k = int(np.flatnonzero(chat)[0])
+        return SimVerdict(False, 'chatter', status,
+                          f'joint_{k + 1} torque chatters from {first[k] * dt:.2f} s '
+                          f'(chatter.detect)', cost, samples, lv, f)
+    if lv > LEVEL:
+        return SimVerdict(False, 'chatter', status,
+                          f'torque first-difference RMS at rest {lv:.3g} of the limit '
+                          f'(> {LEVEL:g}) at {f:.0f} Hz', cost, samples, lv, f)
+    e = np.asarray(position_error, float)[samples - n_rest:]
+    half = e.size // 2
+    r1, r2 = (float(np.sqrt(np.mean((x - x.mean()) ** 2))) for x in (e[:half], e[half:]))
+    if r2 > GROWTH_FLOOR and r2 > GROWTH_RATIO * r1:
+        return SimVerdict(False, 'growing', status,
+                          f'motor error at rest grows: RMS {r1:.3g} -> {r2:.3g} rad', cost,
+                          samples, lv, f)
+    return SimVerdict(True, 'ok', status, f'cost {cost:.4g}, rest level {lv:.2g}', cost,
+                      samples, lv, f)
+
+
+def stable_interval(values, mask, c_value):
+    """The contiguous run of ``mask`` (stable) containing C's value on the grid ``values``:
+    (lo, hi, lo_open, hi_open, below, above) with ``below``/``above`` the first unstable grid
+    values outside (None at the scan's ends: ``*_open`` True).  None if C's value is unstable."""
+    values = np.asarray(values, float)
+    mask = np.asarray(mask, bool)
+    k = int(np.argmin(np.abs(values - c_value)))
+    if not mask[k]:
+        return None
+    i = k
+    while i > 0 and mask[i - 1]:
+        i -= 1
+    j = k
+    while j + 1 < values.size and mask[j + 1]:
+        j += 1
+    below = None if i == 0 else float(values[i - 1])
+    above = None if j == values.size - 1 else float(values[j + 1])
+    return float(values[i]), float(values[j]), below is None, above is None, below, above
+
+
+def format_interval(iv, unit=''):
+    if iv is None:
+        return 'none (C itself unstable)'
+    lo, hi, lo_open, hi_open, below, above = iv
+    a = f'{lo:.3g}' if (lo == 0.0 or not lo_open) else f'<={lo:.3g}'
+    b = f'>={hi:.3g}' if hi_open else f'{hi:.3g}'
+    s = f'{a} - {b}'
+    edges = []
+    if below is not None:
+        edges.append(f'fails at {below:.3g}')
+    if above is not None:
+        edges.append(f'fails at {above:.3g}')
+    return s + (f' ({", ".join(edges)})' if edges else '')
+
+
+# ---- the stack (one per process) ----------------------------------------------------------------
+class StackRunner:
+    """The composed stack (sim + servo, direct coupling, no recorder) in this process on ROS
+    domain ``domain_id`` with a client node; :meth:`run` one :class:`Job`."""
+
+    def __init__(self, domain_id, joint, c_gains, task, q_bandwidth=20.0, log_level='warn'):
+        import rclpy
+        from flexbot_control.servo_node import spin_supervisor
+        from flexbot_control.stack import build_stack
+        from rclpy.experimental import EventsExecutor
+        self.joint, self.j = joint, int(joint.split('_')[1]) - 1
+        self.c = {k: np.asarray(v, float).copy() for k, v in c_gains.items()}
+        self.task, self.q_bandwidth = task, float(q_bandwidth)
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=int(domain_id),
+                   args=['--ros-args', '--log-level', log_level])
+        self.executor = EventsExecutor(context=self.ctx)
+        self.nodes, self.sup = build_stack(self.ctx, with_recorder=False, coupling='direct')
+        for n in self.nodes:
+            self.executor.add_node(n)
+        self.sup_exec, _ = spin_supervisor(self.sup, self.ctx)
+        self.client = rclpy.create_node('dob_range_client', context=self.ctx)
+        self.executor.add_node(self.client)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True, name='dob-range-spin')
+        self._thread.start()
+        core = self.nodes[1].core
+        self.dt, self.torque_limit = float(core.dt), np.asarray(core.torque_limit, float).copy()
+        self._clients = {}
+        self._loaded = False
+
+    def _spin(self):
+        while not self._stop.is_set() and self.ctx.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.02)
+            except Exception:  # noqa: BLE001 - shutdown races end the spin
+                if self._stop.is_set() or not self.ctx.ok():
+                    break
+                raise
+
+    def call(self, srv, name, request, timeout=30.0):
+        cli = self._clients.get(name)
+        if cli is None:
+            cli = self._clients[name] = self.client.create_client(srv, name)
+            if not cli.wait_for_service(timeout_sec=30.0):
+                raise TimeoutError(f'{name} not available')
+        fut = cli.call_async(request)
+        end = time.monotonic() + timeout
+        while not fut.done():
+            if time.monotonic() > end:
+                cli.remove_pending_request(fut)
+                raise TimeoutError(f'no answer from {name} within {timeout:g} s')
+            time.sleep(0.002)
+        return fut.result()
+
+    def _ok(self, reply, what):
+        if not reply.success:
+            raise RuntimeError(f'{what}: {reply.message}')
+        return reply
+
+    def _gain_msgs(self, g):
+        from flexbot_msgs.msg import JointGains
+        return [JointGains(name=f'joint_{i + 1}', kp=float(g['kp'][i]), kv=float(g['kv'][i]),
+                           ki=float(g['ki'][i])) for i in range(6)]
+
+    def run(self, job: Job) -> SimVerdict:
+        from flexbot_msgs.msg import JointGains
+        from flexbot_msgs.srv import RunIteration, SetGains, SetMode, SetTrajectory
+        if not self._loaded:
+            self._ok(self.call(SetTrajectory, '/flexbot/servo/set_trajectory',
+                               SetTrajectory.Request(task=self.task)), 'set_trajectory')
+            self._loaded = True
+        g = {k: v.copy() for k, v in self.c.items()}
+        g[job.axis][self.j] = float(job.value)
+        self._ok(self.call(SetMode, '/flexbot/servo/set_mode', SetMode.Request(mode='pid')),
+                 'set_mode pid')
+        try:
+            if job.mode == 'pid':
+                self._ok(self.call(SetGains, '/flexbot/servo/set_gains',
+                                   SetGains.Request(gains=self._gain_msgs(g), force=True)),
+                         'set_gains')
+            else:
+                self._ok(self.call(SetGains, '/flexbot/servo/set_gains',
+                                   SetGains.Request(gains=self._gain_msgs(self.c))), 'set_gains C')
+                ct = JointGains(name=self.joint, kp=float(g['kp'][self.j]),
+                                kv=float(g['kv'][self.j]), ki=float(g['ki'][self.j]))
+                self._ok(self.call(SetMode, '/flexbot/servo/set_mode',
+                                   SetMode.Request(mode='dob', tuned_gains=[ct],
+                                                   q_bandwidth=self.q_bandwidth)),
+                         'set_mode dob')
+        except RuntimeError as exc:
+            return SimVerdict(False, 'refused', 'refused', str(exc))
+        r = self.call(RunIteration, '/flexbot/servo/run_iteration',
+                      RunIteration.Request(return_signals=True), timeout=300.0)
+        res, sig = r.result, r.signals
+        if not res.status:                 # refused before it ran (no result)
+            return SimVerdict(False, 'error', 'error', r.message)
+        n = len(sig.joint_names) or 6
+        tau = np.asarray(sig.torque, float).reshape(-1, n)
+        pos = np.asarray(sig.motor_position, float).reshape(-1, n)
+        ref = np.asarray(sig.motor_position_ref, float).reshape(-1, n)
+        err = ref[:, self.j] - pos[:, self.j] if pos.size else np.zeros(tau.shape[0])
+        return judge(res.status, res.message, tau, err, self.j, self.dt, self.torque_limit,
+                     float(res.cost))
+
+    def close(self):
+        try:
+            self.sup_exec.shutdown(timeout_sec=2.0)
+        finally:
+            self._stop.set()
+            self._thread.join(5.0)
+            self.executor.shutdown(timeout_sec=2.0)
+            for n in self.nodes + [self.sup, self.client]:
+                try:
+                    n.destroy_node()
+                except Exception:  # noqa: BLE001 - shutting down
+                    pass
+            self.ctx.try_shutdown()
+
+
+def _worker(domain_id, joint, c_gains, task, q_bandwidth, jobs, out):
+    """A process: one stack, the jobs (index, Job) in order, results onto the queue ``out``."""
+    runner = None
+    try:
+        runner = StackRunner(domain_id, joint, c_gains, task, q_bandwidth)
+        dead = None
+        for idx, job in jobs:
+            if dead is not None:       # a stack that stopped answering serves nothing more
+                out.put((idx, asdict(SimVerdict(False, 'error', 'error', dead))))
+                continue
+            try:
+                v = runner.run(job)
+            except Exception as exc:  # noqa: BLE001 - reported per job, the others go on
+                v = SimVerdict(False, 'error', 'error', f'{type(exc).__name__}: {exc}')
+                if isinstance(exc, TimeoutError):
+                    dead = f'stack stopped answering: {exc}'
+            out.put((idx, asdict(v)))
+    except Exception as exc:  # noqa: BLE001 - the stack itself failed: every job errs
+        for idx, _ in jobs:
+            out.put((idx, asdict(SimVerdict(False, 'error', 'error', f'stack: {exc}'))))
+    finally:
+        if runner is not None:
+            runner.close()
+        out.put(None)
+
+
+def base_domain_id():
+    """Domains for the workers: ROS_DOMAIN_ID if set (then +0, +1, ...), else spread by pid in
+    10..99 like the test harness."""
+    env = os.environ.get('ROS_DOMAIN_ID')
+    if env and env.isdigit():
+        return int(env)
+    return 10 + (os.getpid() * 7) % 80
+
+
+def simulate(jobs, joint, c_gains, task, workers=2, q_bandwidth=20.0, domain_id=None,
+             progress=None):
+    """Run ``jobs`` (list of Job) on ``workers`` stacks in separate processes (spawned, each on
+    its own ROS domain, domain_id + k); returns a SimVerdict per job in the jobs' order.  Jobs are
+    dealt round-robin; every iteration resets the sim, so the order does not matter."""
+    workers = max(1, min(int(workers), len(jobs))) if jobs else 1
+    base = base_domain_id() if domain_id is None else int(domain_id)
+    ctx = mp.get_context('spawn')
+    out = ctx.Queue()
+    chunks = [[(i, j) for i, j in enumerate(jobs) if i % workers == w] for w in range(workers)]
+    cg = {k: np.asarray(v, float).tolist() for k, v in c_gains.items()}
+    procs = [ctx.Process(target=_worker, args=(base + w, joint, cg, task, q_bandwidth, ch, out),
+                         daemon=True) for w, ch in enumerate(chunks)]
+    for p in procs:
+        p.start()
+    results = [None] * len(jobs)
+    done = 0
+    try:
+        while done < len(procs):
+            item = out.get(timeout=600.0)
+            if item is None:
+                done += 1
+                continue
+            idx, v = item
+            results[idx] = SimVerdict(**v)
+            if progress:
+                progress(jobs[idx], results[idx])
+    finally:
+        for p in procs:
+            p.join(timeout=30.0)
+            if p.is_alive():
+                p.terminate()
+    return [r if r is not None else SimVerdict(False, 'error', 'error', 'no result')
+            for r in results]
+
+
+# ---- the study -----------------------------------------------------------------------------------
+def c_gains_of_table_3_1():
+    from flexbot_control.cascade import TABLE_3_1_INITIAL
+    return {k: np.asarray(v, float).copy() for k, v in TABLE_3_1_INITIAL.items()}
+
+
+def analyse(joint, c, grids, q_bandwidth=20.0):
+    """gain_axis_range per axis on the nominal joint (identification posture), the grid values."""
+    from . import dob_analysis as da
+    g = da.nominal_joint_plant(joint)
+    return {ax: da.gain_axis_range(g, c, ax, values=grids[ax], q_bandwidth_hz=q_bandwidth)
+            for ax in grids}
+
+
+def analysis_interval(rng, c_value):
+    """The guaranteed run (continuous and sampled both) containing C's value, refined ends."""
+    both = rng.guaranteed['continuous'] & rng.guaranteed['sampled']
+    iv = stable_interval(rng.values, both, c_value)
+    if iv is None:
+        return None
+    # the refined ends (gain_axis_range bisects each domain's runs): both domains must hold
+    ivs = [i for i in rng.intervals[('guaranteed', 'sampled')] + rng.intervals[
+        ('guaranteed', 'continuous')] if i.lo <= c_value <= i.hi]
+    lo = max(i.lo for i in ivs) if ivs and iv[4] is not None else iv[0]
+    hi = min(i.hi for i in ivs) if ivs and iv[5] is not None else iv[1]
+    return (float(lo), float(hi), iv[2], iv[3], iv[4], iv[5])
+
+
+def run_study(joint, axes=AXES, per_decade=2.0, decades=None, workers=2, task=None,
+              q_bandwidth=20.0, simulate_pid=True, simulate_dob=True, progress=None, refine=0,
+              confirm=True):
+    """Everything dob_range prints: grids, analysis, simulated verdicts; a dict (JSON-able)."""
+    j = int(joint.split('_')[1]) - 1
+    cg = c_gains_of_table_3_1()
+    c = tuple(float(cg[k][j]) for k in AXES)
+    task = task or f'arc:{joint}'
+    grids = {ax: gain_grid(c[AXES.index(ax)], ax, (decades or {}).get(ax), per_decade)
+             for ax in axes}
+    t0 = time.monotonic()
+    ana = analyse(joint, c, grids, q_bandwidth)
+    t_ana = time.monotonic() - t0
+    jobs = []
+    for ax in axes:
+        for v in grids[ax]:
+            if simulate_dob:
+                jobs.append(Job('dob', ax, float(v)))
+            if simulate_pid:
+                jobs.append(Job('pid', ax, float(v)))
+    t0 = time.monotonic()
+    sims = simulate(jobs, joint, cg, task, workers, q_bandwidth, progress=progress) if jobs else []
+    inconsistent = _confirm(jobs, sims, joint, cg, task, workers, q_bandwidth, progress) \
+        if confirm and jobs else []
+    t_sim = time.monotonic() - t0
+    out = {'joint': joint, 'task': task, 'c': dict(zip(AXES, c)), 'q_bandwidth_hz': q_bandwidth,
+           'workers': workers, 'analysis_seconds': t_ana, 'simulation_seconds': t_sim,
+           'iterations': len(jobs), 'inconsistent': inconsistent, 'axes': {}}
+    for ax in axes:
+        vals = grids[ax]
+        row = {'values': vals.tolist(),
+               'guaranteed_continuous': ana[ax].guaranteed['continuous'].tolist(),
+               'guaranteed_sampled': ana[ax].guaranteed['sampled'].tolist(),
+               'nominal_stable_sampled': ana[ax].stable['sampled'].tolist(),
+               'analysis': analysis_interval(ana[ax], c[AXES.index(ax)])}
+        for mode in ('dob', 'pid'):
+            verdicts = {jb.value: s for jb, s in zip(jobs, sims)
+                        if jb.mode == mode and jb.axis == ax}
+            if not verdicts:
+                continue
+            row[mode] = [asdict(verdicts[v]) if v in verdicts else None for v in vals]
+            mask = [bool(verdicts[v].stable) if v in verdicts else False for v in vals]
+            row[f'{mode}_stable'] = mask
+            row[f'{mode}_interval'] = stable_interval(vals, mask, c[AXES.index(ax)])
+        out['axes'][ax] = row
+    if refine and jobs:
+        _refine_edges(out, joint, cg, task, workers, q_bandwidth, int(refine), progress)
+    return out
+
+
+def _confirm(jobs, sims, joint, cg, task, workers, q_bandwidth, progress):
+    """Every not-stable verdict is run again on fresh stacks; if the repeat is stable a third
+    run decides (two of three).  A verdict that does not repeat comes from the machine, not the
+    gains (e.g. a busy machine: the servo's sim/reset times out after 2 s and the iteration
+    starts where the robot stands, without reseeding).  Updates ``sims`` in place; returns the
+    jobs whose runs disagreed, as (mode, axis, value, [verdicts])."""
+    bad = [i for i, v in enumerate(sims) if not v.stable and v.verdict != 'refused']
+    if not bad:
+        return []
+    again = simulate([jobs[i] for i in bad], joint, cg, task, workers, q_bandwidth,
+                     progress=progress)
+    flip = [(i, a) for i, a in zip(bad, again) if a.stable]
+    third = simulate([jobs[i] for i, _ in flip], joint, cg, task, workers, q_bandwidth,
+                     progress=progress) if flip else []
+    out = []
+    for (i, a), b in zip(flip, third):
+        first = sims[i]
+        out.append((jobs[i].mode, jobs[i].axis, jobs[i].value,
+                    [first.verdict, a.verdict, b.verdict]))
+        if b.stable:
+            a.detail += f' (2 of 3 runs ok; one ended {first.verdict}: {first.detail[:80]})'
+            sims[i] = a
+        else:
+            first.detail += ' (2 of 3 runs not ok)'
+    return out
+
+
+def _refine_edges(study, joint, cg, task, workers, q_bandwidth, steps, progress):
+    """Bisect every finite end of the simulated stable intervals ``steps`` times (geometric
+    means; arithmetic next to 0), one parallel batch per step; the intervals are updated and the
+    extra iterations kept in row['<mode>_refined'] as (value, verdict, detail)."""
+    edges = []          # [ax, mode, side, stable value, unstable value]
+    for ax, row in study['axes'].items():
+        for mode in ('dob', 'pid'):
+            iv = row.get(f'{mode}_interval')
+            row.setdefault(f'{mode}_refined', [])
+            if iv is None:
+                continue
+            lo, hi, _, _, below, above = iv
+            if below is not None:
+                edges.append([ax, mode, 'lo', lo, below])
+            if above is not None:
+                edges.append([ax, mode, 'hi', hi, above])
+    for _ in range(steps):
+        if not edges:
+            break
+        mids = [(0.5 * (a + b) if min(a, b) == 0.0 else math.sqrt(a * b)) for *_, a, b in edges]
+        jobs = [Job(e[1], e[0], float(m)) for e, m in zip(edges, mids)]
+        res = simulate(jobs, joint, cg, task, workers, q_bandwidth, progress=progress)
+        for e, m, v in zip(edges, mids, res):
+            study['axes'][e[0]][f'{e[1]}_refined'].append((m, v.verdict, v.detail))
+            if v.stable:
+                e[3] = m
+            else:
+                e[4] = m
+    for ax, mode, side, good, bad in edges:
+        row = study['axes'][ax]
+        lo, hi, lo_open, hi_open, below, above = row[f'{mode}_interval']
+        if side == 'lo':
+            lo, below = good, bad
+        else:
+            hi, above = good, bad
+        row[f'{mode}_interval'] = (lo, hi, lo_open, hi_open, below, above)
+
+
+def table_text(study):
+    """Table 4.1's layout: per gain, the range guaranteed by the analysis, simulated with the
+    DOB and simulated with the plain PID (and the dissertation's, where it gives them)."""
+    joint = study['joint']
+    ref = TABLE_4_1.get(joint)
+    c = study['c']
+    lines = [f'Table 4.1 layout, {joint}: C = Table 3.1 initial (Kp {c["kp"]:g}, Kv {c["kv"]:g}, '
+             f'Ki {c["ki"]:g}); one gain of C_t varied, the others at C; Q {study["q_bandwidth_hz"]:g}'
+             f' Hz; task {study["task"]}',
+             f'{"gain":<5}| {"analysis (eq 4.7, guaranteed)":<34}| {"DOB simulated":<34}| '
+             f'{"PID simulated":<34}| dissertation DOB / PID']
+    for ax, row in study['axes'].items():
+        def cell(key):
+            return format_interval(row[key]) if key in row else '-'
+        diss = ''
+        if ref:
+            d, p = ref['dob'][ax], ref['pid'][ax]
+            fmt = (lambda r: '-' if r == (None, None) else
+                   (f'< {r[1]:g}' if r[0] is None else f'{r[0]:g}-{r[1]:g}'))
+            diss = f'{fmt(d)} / {fmt(p)}'
+        lines.append(f'{LABEL[ax]:<5}| {cell("analysis"):<34}| {cell("dob_interval"):<34}| '
+                     f'{cell("pid_interval"):<34}| {diss}')
+    return '\n'.join(lines)
+
+
+def verdict_lines(study):
+    lines = []
+    for ax, row in study['axes'].items():
+        lines.append(f'{LABEL[ax]} [{UNIT[ax]}]:')
+        for i, v in enumerate(row['values']):
+            a = ('G' if row['guaranteed_continuous'][i] and row['guaranteed_sampled'][i]
+                 else '-')
+            parts = [f'  {v:<10.4g} analysis {a}']
+            for mode in ('dob', 'pid'):
+                if mode in row and row[mode][i] is not None:
+                    s = row[mode][i]
+                    parts.append(f'{mode} {s["verdict"]:<8}' + ('' if s['stable'] else
+                                                                f' ({s["detail"][:70]})'))
+            lines.append(' | '.join(parts))
+    return '\n'.join(lines)
+
+
+def plot(study, path):
+    """The verdicts over the gain axes: one panel per gain, rows analysis / DOB / PID."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    axes = list(study['axes'])
+    fig, panels = plt.subplots(len(axes), 1, figsize=(8, 1.9 * len(axes) + 0.6), squeeze=False)
+    rows = [('analysis', 'analysis\n(eq 4.7)'), ('dob', 'DOB\nsimulated'),
+            ('pid', 'PID\nsimulated')]
+    for pa, ax in zip(panels[:, 0], axes):
+        row = study['axes'][ax]
+        v = np.asarray(row['values'], float)
+        pos = v[v > 0]
+        zero_x = pos.min() / 10 ** 0.75 if pos.size else 1e-3
+        x = np.where(v > 0, v, zero_x)
+        for y, (key, _) in enumerate(rows):
+            if key == 'analysis':
+                ok = np.array(row['guaranteed_continuous']) & np.array(row['guaranteed_sampled'])
+            elif f'{key}_stable' in row:
+                ok = np.array(row[f'{key}_stable'])
+            else:
+                continue
+            pa.scatter(x[ok], np.full(ok.sum(), y), marker='o', c='tab:green', s=40,
+                       label='stable' if y == 0 else None)
+            pa.scatter(x[~ok], np.full((~ok).sum(), y), marker='x', c='tab:red', s=40,
+                       label='not guaranteed / unstable' if y == 0 else None)
+            for val, verdict, _ in row.get(f'{key}_refined', []):      # bisection points
+                pa.scatter([val if val > 0 else zero_x], [y], s=14,
+                           marker='o' if verdict == 'ok' else 'x',
+                           c='tab:green' if verdict == 'ok' else 'tab:red')
+        pa.axvline(study['c'][ax], color='0.5', ls=':', lw=1)
+        pa.set_xscale('log')
+        pa.set_yticks(range(len(rows)), [r[1] for r in rows], fontsize=8)
+        pa.set_ylim(-0.6, len(rows) - 0.4)
+        pa.set_xlabel(f'{LABEL[ax]}_t [{UNIT[ax]}]' + (' (0 plotted at the left end)'
+                                                       if np.any(v == 0) else ''), fontsize=8)
+        pa.grid(True, axis='x', which='both', alpha=0.3)
+    panels[0, 0].legend(fontsize=7, loc='upper right', ncol=2)
+    panels[0, 0].set_title(f'Table 4.1, {study["joint"]}: stable gains (dotted: C, Table 3.1)',
+                           fontsize=9)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def truth_revision():
+    """git log -1 of the simulator package (which truth the PID side ran on), or ''."""
+    import subprocess
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        root = subprocess.run(['git', 'rev-parse', '--show-toplevel'], cwd=here,
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+        if not root:
+            return ''
+        return subprocess.run(['git', 'log', '-1', '--format=%h %ad %s', '--date=iso',
+                               '--', 'ros2_ws/src/flexbot_sim'], cwd=root, capture_output=True,
+                              text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ''
+
+
+# ---- --serve: the check_dob service from this node ----------------------------------------------
+def serve(args=None):
+    import rclpy
+    from flexbot_msgs.srv import CheckDob, GetGains
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from .dob_service import fill_response
+    rclpy.init(args=args)
+    node = rclpy.create_node('dob_range')
+    group = ReentrantCallbackGroup()
+    gains_cli = node.create_client(GetGains, '/flexbot/servo/get_gains', callback_group=group)
+
+    def servo_gains():
+        if not gains_cli.service_is_ready():
+            return None
+        fut = gains_cli.call_async(GetGains.Request())
+        end = time.monotonic() + 2.0
+        while not fut.done() and time.monotonic() < end:
+            time.sleep(0.005)
+        if not fut.done():
+            gains_cli.remove_pending_request(fut)
+            return None
+        r = fut.result()
+        # in DOB mode get_gains returns C_t: C is then not known here
+        if not r.success or 'C_t' in r.message:
+            return None
+        return list(r.gains)
+
+    def on_check(request, response):
+        fill_response(request, response,
+                      servo_gains=servo_gains() if _all_zero(request.baseline_gains) else None)
+        node.get_logger().info(response.message)
+        return response
+
+    node.create_service(CheckDob, '/flexbot/tuning/check_dob', on_check, callback_group=group)
+    node.get_logger().info('serving /flexbot/tuning/check_dob')
+    ex = MultiThreadedExecutor(num_threads=2)
+    ex.add_node(node)
+    try:
+        ex.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _all_zero(g):
+    return not (g.kp or g.kv or g.ki)
+
+
+# ---- command line --------------------------------------------------------------------------------
+def parse_args(argv):
+    ap = argparse.ArgumentParser(prog='dob_range', description=__doc__.splitlines()[0])
+    ap.add_argument('--joint', default='joint_4', help='joint_1 ... joint_6 (default joint_4)')
+    ap.add_argument('--axes', default='kp,kv,ki', help='gains to vary, e.g. kp,kv')
+    ap.add_argument('--per-decade', type=float, default=2.0, help='grid points per decade')
+    for ax in AXES:
+        lo, hi = DEFAULT_GRID[ax]
+        ap.add_argument(f'--{ax}-decades', type=float, nargs=2, metavar=('LO', 'HI'),
+                        default=None, help=f'decades below/above C (default {lo:g} {hi:g})')
+    ap.add_argument('--workers', type=int, default=2, help='parallel stacks (processes)')
+    ap.add_argument('--task', default=None, help='task (default arc:<joint>)')
+    ap.add_argument('--q-bandwidth', type=float, default=20.0, help='Q of eq 4.11 [Hz]')
+    ap.add_argument('--refine', type=int, default=3,
+                    help='bisections of each end of the simulated ranges (default 3)')
+    ap.add_argument('--no-confirm', action='store_true',
+                    help='do not repeat the not-stable iterations on fresh stacks')
+    ap.add_argument('--no-sim', action='store_true', help='analysis only')
+    ap.add_argument('--no-pid', action='store_true', help='skip the PID iterations')
+    ap.add_argument('--out', default=None,
+                    help='plot path (default docs/figures/table_4_1_<joint>.png)')
+    ap.add_argument('--json', default=None, help='also write the study as JSON')
+    ap.add_argument('--quiet', action='store_true')
+    ap.add_argument('--serve', action='store_true',
+                    help='serve /flexbot/tuning/check_dob instead of running the study')
+    args, ros_args = ap.parse_known_args(argv)
+    from .dob_service import JOINT_NAMES
+    if args.joint not in JOINT_NAMES:
+        ap.error(f'unknown joint {args.joint!r}; known: {", ".join(JOINT_NAMES)}')
+    axes = tuple(a.strip() for a in args.axes.split(',') if a.strip())
+    if not axes or any(a not in AXES for a in axes):
+        ap.error(f'--axes must name some of {",".join(AXES)}, got {args.axes!r}')
+    args.axes = axes
+    if not (math.isfinite(args.per_decade) and args.per_decade > 0):
+        ap.error('--per-decade must be > 0')
+    if args.workers < 1:
+        ap.error('--workers must be >= 1')
+    if not (math.isfinite(args.q_bandwidth) and 0 < args.q_bandwidth <= 500.0):
+        ap.error('--q-bandwidth must be in (0, 500] Hz (a quarter of the 2 kHz rate)')
+    return args, ros_args
+
+
+def _default_figure(joint):
+    here = os.path.dirname(os.path.abspath(__file__))
+    for up in range(2, 7):          # the repository's docs/figures when run from the tree
+        root = os.path.abspath(os.path.join(here, *(['..'] * up)))
+        if os.path.isdir(os.path.join(root, 'docs', 'figures')):
+            return os.path.join(root, 'docs', 'figures', f'table_4_1_{joint}.png')
+    return os.path.join(os.getcwd(), f'table_4_1_{joint}.png')
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args, ros_args = parse_args(argv)
+    if args.serve:
+        return serve(['dob_range'] + ros_args)
+    log = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
+    decades = {ax: tuple(getattr(args, f'{ax}_decades')) for ax in AXES
+               if getattr(args, f'{ax}_decades') is not None}
+    count = [0]
+
+    def progress(job, v):
+        count[0] += 1
+        log(f'  [{count[0]}] {job.mode} {LABEL[job.axis]}={job.value:.4g}: {v.verdict}'
+            + ('' if v.stable else f' ({v.detail[:90]})'))
+    truth = truth_revision()
+    log(f'dob_range {args.joint}: truth (flexbot_sim) at {truth or "unknown revision"}')
+    study = run_study(args.joint, args.axes, args.per_decade, decades, args.workers, args.task,
+                      args.q_bandwidth, simulate_pid=not (args.no_sim or args.no_pid),
+                      simulate_dob=not args.no_sim, progress=progress,
+                      refine=max(0, args.refine), confirm=not args.no_confirm)
+    study['truth_revision'] = truth
+    log(verdict_lines(study))
+    print(table_text(study))
+    for mode, ax, val, runs in study['inconsistent']:
+        print(f'not repeatable: {mode} {LABEL[ax]}={val:.4g}: runs {", ".join(runs)}')
+    print(f'{study["iterations"]} iterations on {args.workers} stack(s) in '
+          f'{study["simulation_seconds"]:.1f} s wall; analysis {study["analysis_seconds"]:.1f} s')
+    path = plot(study, args.out or _default_figure(args.joint))
+    print(f'plot: {path}')
+    if args.json:
+        with open(args.json, 'w', encoding='utf-8') as f:
+            json.dump(study, f, indent=1)
+        print(f'json: {args.json}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
