@@ -46,7 +46,11 @@ class IdentificationStack:
         from flexbot_tuning.identifier_node import ACTION, IdentifierNode
         from harness import InProcessGraph, allocate_domain_id
         self.Identify = Identify
-        self.graph = InProcessGraph(allocate_domain_id())
+        # a domain of its own: tests of other engineers on this machine use the pid-spread
+        # ids of tests/harness.py, and a collision lets their clients call this servo
+        domain = int(os.environ.get('FLEXBOT_ID_DOMAIN', 0)) or \
+            (allocate_domain_id() + 1 + int.from_bytes(os.urandom(1), 'little')) % 90 + 10
+        self.graph = InProcessGraph(domain)
         nodes, self.sup = build_stack(self.graph.context, with_recorder=recorder)
         self.sup.set_parameters([Parameter('seed', value=int(seed))])
         for n in nodes:

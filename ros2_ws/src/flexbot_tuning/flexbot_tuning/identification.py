@@ -221,9 +221,15 @@ class Block:
     duration: float
 
 
-def plan_blocks(spec: Spec, dt: float) -> list:
+def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | None = None,
+                max_excursion: float = 0.05) -> list:
     """The servo iterations of the experiment (module docstring: sweep in blocks; sine by sine:
-    one iteration per frequency; step: one iteration)."""
+    one iteration per frequency; step: one iteration).  A sweep block's fade lasts at least 3
+    periods of its lowest frequency (a sine switched on abruptly leaves a velocity offset
+    A / (J w) that a joint without position feedback, J1 in Table 2.1, integrates into a
+    drift); with ``inertia`` (J_m + J_l/N^2 of the nominal model) and ``N`` a block's amplitude
+    is limited so that the free inertia's excursion A / (J w^2) at its lowest frequency stays
+    below ``max_excursion`` rad on the load side."""
     q = [float(x) for x in spec.posture]
     base = {'joint': spec.joint, 'amplitude': spec.amplitude, 'posture': q}
     if spec.method == 'step':
@@ -242,15 +248,18 @@ def plan_blocks(spec: Spec, dt: float) -> list:
     rate = math.log(spec.f_end / spec.f_start) / spec.duration      # ln(f) per second
     n = max(1, int(math.ceil(spec.duration / spec.block_duration - 1e-9)))
     edges = spec.f_start * np.exp(rate * spec.duration * np.arange(n + 1) / n)
-    fade = min(spec.fade, 0.25 * spec.duration / n)
     out = []
     for i in range(n):
+        fade = max(spec.fade, 3.0 / float(edges[i]))
         ext = fade + DEFAULT_MARGIN
         fa = float(edges[i] * math.exp(-rate * ext))
         fb = float(min(edges[i + 1] * math.exp(rate * ext), 0.45 / dt))
         dur = math.log(fb / fa) / rate
+        amp = spec.amplitude
+        if inertia is not None and N is not None:
+            amp = min(amp, max_excursion * N * inertia * (2 * math.pi * fa) ** 2)
         ex = dict(base, type='sweep', f_start=fa, f_end=fb, duration=dur, logarithmic=True,
-                  fade=fade)
+                  fade=fade, amplitude=float(amp))
         out.append(Block(i + 1, n, ex, None, float(edges[i + 1]), dur))
     return out
 

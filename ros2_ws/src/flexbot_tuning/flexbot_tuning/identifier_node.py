@@ -190,7 +190,8 @@ class IdentifierNode(Node):
         try:
             spec = idf.make_spec(goal_to_dict(goal), self.params, self.dt, cfg['block'],
                                  cfg['fade'])
-            blocks = idf.plan_blocks(spec, self.dt)
+            tm = two_mass_parameters(self.params, spec.j, spec.posture, model=self.model)
+            blocks = idf.plan_blocks(spec, self.dt, tm.reduced_inertia, tm.N)
             if goal.plot_dir:
                 os.makedirs(goal.plot_dir, exist_ok=True)
         except (ValueError, OSError) as exc:
