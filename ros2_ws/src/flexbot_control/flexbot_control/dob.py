@@ -276,7 +276,12 @@ class DOBController:
         np.logical_and(hold, btmp, out=hold)
         np.logical_not(hold, out=btmp)
         np.copyto(self.integral, zc, where=btmp)
-        np.clip(self.integral, self._neg_limit, self.torque_limit, out=self.integral)
+        # no clip of this state at the torque limit (unlike the cascade's integral): c/s and F1
+        # are partial fractions of C_ue* that nearly cancel when C_t's Kp*Ki is large (F1 then
+        # has a slow pole next to s = 0), so the state is not a torque; clipping it at the limit
+        # broke the cancellation and destabilised J4 from Kp_t*Ki_t ~ 9e3 (Kp_t 4.7e4 or Ki_t
+        # 410 with C's other gains) although the linear loop is stable (dob_range, Table 4.1).
+        # The conditional integration above is the anti-windup.
         np.copyto(self._ep_prev, ep)
         np.add(u, self.integral, out=u)
         if out is None:

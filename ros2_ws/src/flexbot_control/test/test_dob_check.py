@@ -150,3 +150,34 @@ def test_set_gains_in_dob_mode_refuses_an_improper_ct_inverse(core):
 def test_set_mode_dob_accepts_the_defaults_and_q_0_means_20_hz(core):
     core.set_mode('dob', q_bandwidth=0.0)
     assert core.mode == 'dob' and core.dob_omega == pytest.approx(40 * np.pi)
+
+
+def test_large_ct_integral_gain_runs_stable_on_the_simulated_joint(nominal):
+    """Regression (dob_range, Table 4.1): J4 with Kp_t = 6e4 (Kp_t*Ki_t = 1.2e4) is guaranteed by
+    the analysis and runs the arc ok; the DOB's internal integral (a partial fraction that F1
+    nearly cancels) exceeds the torque limit there, and clipping it made the loop diverge."""
+    from flexbot_sim.dynamics import FlexibleJointRobot
+    from flexbot_sim.sensors import MotorEncoders
+    from flexbot_sim.truth import load_truth_params
+    from flexbot_control.tasks import make_task
+    p, model = nominal
+    truth = load_truth_params()
+    traj = make_task('arc:joint_4', model=model, start_q=p.posture('home'), dt=DT,
+                     position_lower=p.position_lower, position_upper=p.position_upper,
+                     velocity_limit=p.velocity_limit)
+    core = ServoCore(p, model, DT)
+    core.load_trajectory(traj, 'arc:joint_4')
+    core.set_mode('dob', tuned_gains=gains(kp=(3, 6e4)))
+    robot = FlexibleJointRobot(truth, dt=DT, q0=core.start_posture())
+    enc = MotorEncoders(truth)
+    enc.reset(robot.theta)
+    core.arm()
+    n, peak_int = 0, 0.0
+    while n == 0 or core.state != 'idle':
+        u = core.update(*enc.read(robot.theta, DT), robot.q)
+        peak_int = max(peak_int, abs(core.controller.integral[3]))
+        robot.step(u, DT)
+        n += 1
+    r = core.result()
+    assert r['status'] == 'ok', r.get('message')
+    assert peak_int > core.torque_limit[3]          # the state is no torque: it may exceed it
