@@ -43,6 +43,7 @@ METHODS = ('modification', 'direct', 'zv', 'zvd')
 ID_STEP = {'amplitude': 0.2, 'rise_time': 0.16, 'hold': 1.0, 'settle': 0.5}
 ID_REST = 0.1          # s at rest before the identification step (see Procedure.identify)
 LEAD_IN = 0.1          # s at rest before the desired motion of a shaped run (Procedure.shape)
+CONVERGED = 0.01       # ILC stops when 4 more iterations improve the best error by less
 START_TAPER = 40       # samples over which a learned torque fades in from 0
 _TAPER = 0.5 - 0.5 * np.cos(np.pi * np.arange(START_TAPER) / START_TAPER)
 
@@ -186,6 +187,8 @@ class Outcome:
     predicted: dict              # joint index -> theta_l,est of eq 5.8 for the unshaped input
     ilc_norms: list
     load_error_after_own: np.ndarray | None = None   # vs the shaped run's own load reference
+    notes: list = field(default_factory=list)
+    transient: tuple = (float('nan'), float('nan'))   # 2-norms without each window's settled error
     message: str = ''
 
 
@@ -272,6 +275,8 @@ class Procedure:
         self.ilc_regularization = float(ilc_regularization)
         self.N = np.asarray(params.gear_ratio, float)
         self.original = None          # the Load to restore
+        self.stop_when_converged = True
+        self.notes = []
 
     # ------------------------------------------------------------------ helpers
     def _check_cancel(self):
@@ -320,7 +325,23 @@ class Procedure:
                 ff[j] = c.u
             what = Load(base.task, base.q, base.dq, base.ddq, base.motor_reference, ff,
                         base.label)
-            r, fb = self._run(what, phase, it, joints, q_desired)
+            try:
+                r, fb = self._run(what, phase, it, joints, q_desired)
+            except ShapingError as exc:
+                if best is None or it <= 3:
+                    raise
+                # a learned torque that destabilises the loop (seen once at iteration 19 of J1
+                # after 14 converged ones, cost creeping up 1 %): stop, keep the best tested
+                self.notes.append(f'ILC stopped at iteration {it} ({exc}); the best tested '
+                                  f'feedforward (error 2-norm {best_norm:.4g} rad) is used')
+                break
+            if norms and fb.motor_error_norm > 2.0 * norms[0]:
+                # one iteration far off the others (seen on a machine loaded enough for the
+                # lockstep sim's timeout): run the same feedforward again before the ILC judges
+                r2, fb2 = self._run(what, phase, it, joints, q_desired)
+                self.notes.append(f'ILC iteration {it} repeated (error 2-norm '
+                                  f'{fb.motor_error_norm:.4g} rad, then {fb2.motor_error_norm:.4g})')
+                r, fb = r2, fb2
             if n is None:
                 n = len(r.motor)
                 ilcs = {j: self._ilc(j, gains, n) for j in joints}
@@ -328,6 +349,11 @@ class Procedure:
             norms.append(fb.motor_error_norm)
             if fb.motor_error_norm < best_norm:
                 best, best_norm = (r, {j: c.u.copy() for j, c in ilcs.items()}), fb.motor_error_norm
+            if (self.stop_when_converged and len(norms) >= 6
+                    and min(norms[-4:]) > (1.0 - CONVERGED) * min(norms[:-4])):
+                self.notes.append(f'ILC converged after {len(norms) - 4} iterations (no '
+                                  f'{100 * CONVERGED:g} % gain in 4 more): stopped at {it}')
+                break
             for j, c in ilcs.items():
                 step = c.update(r.motor_ref[:, j] - r.motor[:, j])
                 # the servo holds the robot under the first sample's feedforward between the
@@ -491,18 +517,29 @@ class Procedure:
             wb, wa = np.linalg.norm(e0[i0:i1]), np.linalg.norm(e1[i0:i1])
             wins.append(((i0 - k0) * dt, (i1 - k0) * dt, wb, wa,
                          100.0 * (wa - wb) / wb if wb > 0 else 0.0))
+        # the transient part: each window's error minus its settled value (the mean over the
+        # last tenth of the window, e.g. the gravity sag tau_g / k_j at a stop, which no
+        # shaping of the motion changes)
+        t0n = t1n = 0.0
+        for i0, i1 in task_windows(_pad(dqd, n), joints, dt):
+            m = max(1, (i1 - i0) // 10)
+            t0n += np.sum((e0[i0:i1] - e0[i1 - m:i1].mean(axis=0)) ** 2)
+            t1n += np.sum((e1[i0:i1] - e1[i1 - m:i1].mean(axis=0)) ** 2)
+        transient = (float(np.sqrt(t0n)), float(np.sqrt(t1n)))
         worst = max(wins, key=lambda w: w[2])
         out = Outcome(list(goal.joints), goal.method, k, d, Jl, b, a, red, overall, wins,
                       (worst[0], worst[1], worst[4]), delay, identified, before, after, qd,
                       shown, corr, pred, ilc_norms)
         out.load_error_after_own = np.linalg.norm(load_errors(after.load_ref, after)[:, joints],
                                                   axis=0)
+        out.notes = list(self.notes)
+        out.transient = transient
         grew = [w for w in wins if w[4] > 0]
         out.message = (f'{goal.method} on {", ".join(goal.joints)}: load-side error 2-norm '
                        f'{np.linalg.norm(e0):.4g} -> {np.linalg.norm(e1):.4g} rad '
                        f'({-overall:+.1f} %); {len(wins)} windows, '
                        + (f'{len(grew)} grew (worst {max(w[4] for w in grew):+.1f} %)' if grew
-                          else 'none grew'))
+                          else 'none grew') + ''.join(f'; {x}' for x in self.notes))
         return out
 
     def restore(self):
