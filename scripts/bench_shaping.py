@@ -17,7 +17,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 def bench_modification(repeats=50):
     from flexbot_control.tasks import step_task
     from flexbot_tuning.trajectory_modification import SingleMass, modify_reference
-    tr = step_task('joint_1', np.zeros(6), 5e-4, rise_time=0.3, hold=0.9, settle=0.2)
+    tr = step_task('joint_1', np.zeros(6), 5e-4, rise_time=0.3, hold=0.9, settle=0.5)
     q = tr.q[:4000, 0]
     dq, ddq = tr.dq[:4000, 0], tr.ddq[:4000, 0]
     m = SingleMass(17.12, 1.31e5, 380.0, 145.0)
@@ -65,7 +65,9 @@ def bench_ilc(iterations):
     for note in proc.notes:
         print('  ', note)
     del ID_STEP
-    ctx.try_shutdown()
+    # executor threads still spin: leave without tearing rclpy down under them (an abort)
+    sys.stdout.flush()
+    os._exit(0)
 
 
 def main():

@@ -95,8 +95,8 @@ def main():
                 Goal(['joint_1'], task='square', k_j=[k[0]], d_j=[d[0]]), plots='square_j1')
         except ValueError as exc:          # ShapingError: say so, as a row of the table
             print(f'square, joint_1 modification only: failed: {exc}')
-        ctx.try_shutdown()
-        return 0
+        sys.stdout.flush()
+        os._exit(0)      # executor threads still spin: no rclpy teardown under them (an abort)
     home = nom.posture('home')
     data = model.createData()
     J0 = pin.crba(model, data, home)[0, 0]
@@ -149,8 +149,8 @@ def main():
                 Goal(jj, task='square', k_j=[ks[joints.index(j)] for j in jj],
                      d_j=[ds[joints.index(j)] for j in jj]), plots='square_no_j2')
     print(f'total {time.monotonic() - t_all:.0f} s wall; load average {os.getloadavg()}')
-    ctx.try_shutdown()
-    return 0
+    sys.stdout.flush()
+    os._exit(0)          # executor threads still spin: no rclpy teardown under them (an abort)
 
 
 if __name__ == '__main__':
