@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from flexbot_tuning.shaping import JOINT_NAMES, Outcome, _pad, load_errors
+from flexbot_tuning.shaping import JOINT_NAMES, LEAD_IN, Outcome, _pad, load_errors
 
 
 def _plt():
@@ -104,7 +104,7 @@ def write_plots(out: Outcome, directory, model=None, prefix=''):
         ax[1].plot(tt, e0[:, j], '-.', label='unshaped')
         ax[1].plot(tt, e1[:, j], label=out.method)
         for w in out.windows:
-            ax[1].axvline(w[0], color='0.8', lw=0.8)
+            ax[1].axvline(w[0] + LEAD_IN, color="0.8", lw=0.8)       # plot time: lead-in first
         ax[1].set_ylabel('load error [rad]')
         ax[1].set_xlabel('t [s]')
         ax[1].legend()
