@@ -120,8 +120,8 @@ def _result(T, header_cls, time_cls, stamp, n, t0, t1, samples, t_pub):
         cost=float(n), w1=1.0, w2=0.3, joint_names=NAMES, joint_cost=np.zeros(6),
         motor_error_rms=np.zeros(6), motor_error_max=np.zeros(6),
         motor_velocity_error_rms=np.zeros(6), load_error_rms=np.zeros(6),
-        load_error_max=np.zeros(6), peak_torque=np.zeros(6),
-        saturation_count=np.zeros(6, dtype=np.uint32), gains=[])
+        load_error_max=np.zeros(6), load_cost=0.0, load_joint_cost=np.zeros(6),
+        peak_torque=np.zeros(6), saturation_count=np.zeros(6, dtype=np.uint32), gains=[])
 
 
 def _signals(T, t0, t1):

@@ -311,8 +311,15 @@ def load_iteration(path, iteration=None, t_start=None, t_end=None, *,
         wanted = [t for t in (encoders, load, command) if t in bag.topics]
         if not wanted:
             raise BagError(f'{bag.path}: none of {encoders}, {load}, {command} is in the bag')
+        # an iteration's samples were logged after the previous result and before its own:
+        # read only that log-time span (a 2 kHz bag of a long run holds millions of samples;
+        # decoding them all for one iteration took minutes), with a second of margin
+        lo = hi = None
+        if idx is not None:
+            lo = res[idx - 1][0] if idx > 0 else None
+            hi = res[idx][0] + 1_000_000_000
         per_topic = {t: [] for t in wanted}
-        for topic, lt, msg in bag.messages(wanted):
+        for topic, lt, msg in bag.messages(wanted, start_ns=lo, end_ns=hi):
             per_topic[topic].append((lt, msg))
         arrays = {}
         for key, topic in (('encoders', encoders), ('load', load)):
@@ -346,7 +353,7 @@ def _load_signals(bag, span, result):
     if not topics or span is None:
         return None
     before, at, after = span
-    msgs = [(lt, m) for _, lt, m in bag.messages(topics)
+    msgs = [(lt, m) for _, lt, m in bag.messages(topics, start_ns=before, end_ns=after)
             if (before is None or at - lt < lt - before)
             and (after is None or lt - at < after - lt)]
     if not msgs:
