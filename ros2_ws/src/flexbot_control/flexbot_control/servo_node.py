@@ -238,8 +238,11 @@ class ServoSupervisor(Node):
         dp('check_stability', True, _desc('refuse gains the two-mass model says are unstable '
                                           '(set_gains force=true overrides)'))
         dp('status_rate', 5.0, _desc('rate of /flexbot/servo/status [Hz]', read_only=True))
-        dp('settle_samples', 200, _desc('samples between the sim\'s reset and the start of '
-                                        'the iteration, at rest under the start\'s feedforward'))
+        dp('settle_samples', 1000, _desc('samples between the sim\'s reset and the start of '
+                                         'the iteration, at rest under the start\'s '
+                                         'feedforward; a reset reply slower than this resets '
+                                         'again (up to 5 times) so that iterations repeat'))
+        dp('reset_timeout', 10.0, _desc('how long to wait for the sim/reset reply [s]'))
         self.group = ReentrantCallbackGroup()
         g = self.group
         self.create_service(SetGains, '/flexbot/servo/set_gains', self.on_set_gains,
@@ -484,8 +487,14 @@ class ServoSupervisor(Node):
             core.start_stamp_ns = None
             core.arm(wait_for_stamp=True)
         settle = int(self.get_parameter('settle_samples').value) * loop.dt_ns
-        for attempt in range(1, 4):
-            reply = self._call(self.c_reset, reset, 2.0)
+        attempts = 5
+        have_sim = self.c_reset.wait_for_service(timeout_sec=2.0)
+        reply = None
+        for attempt in range(1, attempts + 1) if have_sim else ():
+            # a busy machine can delay the reply by seconds: wait for it (a reset that lands
+            # after we gave up would move the robot under a running iteration)
+            reply = self._call(self.c_reset, reset, float(
+                self.get_parameter('reset_timeout').value))
             if reply is None or not reply.success:
                 break
             # start a fixed number of samples after the reset (the robot rests under the
@@ -493,7 +502,7 @@ class ServoSupervisor(Node):
             # repeatable whatever the reply's latency; a reply slower than the settle time
             # (a busy machine) resets again rather than start late
             first = reply.stamp.sec * 1_000_000_000 + reply.stamp.nanosec
-            if loop.start_at(first + settle, late_ok=attempt == 3):
+            if loop.start_at(first + settle, late_ok=attempt == attempts):
                 break
             self.get_logger().warn(f'sim/reset replied after the planned start (attempt '
                                    f'{attempt}): resetting again')
@@ -501,6 +510,12 @@ class ServoSupervisor(Node):
             if reply is not None:
                 with loop.lock:
                     core.abort('aborted', f'sim/reset refused: {reply.message}')
+                return self._respond(response, request, t_wall)
+            if have_sim:
+                with loop.lock:
+                    core.abort('aborted', 'sim/reset did not answer within reset_timeout '
+                               f'({self.get_parameter("reset_timeout").value:g} s)')
+                return self._respond(response, request, t_wall)
             else:
                 with loop.lock:
                     core.abort('aborted', 'no sim/reset: driving to the start')
