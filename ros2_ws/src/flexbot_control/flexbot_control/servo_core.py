@@ -95,6 +95,9 @@ class LoadedTask:
     excitation: np.ndarray         # (T, 6) N m (the injected part alone)
     gains: dict | None = None      # gains forced for this task (identification, Table 2.1)
     meta: dict = field(default_factory=dict)
+    # (6,) N m: the static torque holding the start (gravity at theta_ref[0] / N), commanded
+    # while the iteration waits for its start; None = u_ff[0]
+    u_hold: np.ndarray | None = None
 
 
 class ServoCore:
@@ -450,9 +453,14 @@ class ServoCore:
         u_ff[:-1] *= 0.5
         if added is not None:                  # once here, never per sample
             u_ff[:, added[0]] += added[1]
+        # at rest before the start the robot needs the start's static torque, not u_ff[0],
+        # the mean over the first sample, which holds the first acceleration too (a fast
+        # reference would be pushed off its start)
+        u_hold = gravity_feedforward(self.model, theta_ref[0] / self.N, self.N,
+                                     data=self._prep_data)
         return LoadedTask(name, traj, np.ascontiguousarray(theta_ref),
                           np.ascontiguousarray(dtheta_ref), np.ascontiguousarray(u_ff),
-                          np.zeros_like(u_ff), meta=meta or {})
+                          np.zeros_like(u_ff), meta=meta or {}, u_hold=u_hold)
 
     def _prepare_with_motor_reference(self, traj, name, mref, added):
         """F1 replaced on the motor reference's joints; the RNE feedforward of the modified
@@ -605,7 +613,8 @@ class ServoCore:
             if self._start_stamp is None or stamp_ns is None or stamp_ns < self._start_stamp:
                 # feedforward of the start alone: after the sim's reset the robot rests in
                 # static equilibrium under exactly this torque, however many samples pass
-                np.copyto(self._u, self.task.u_ff[0])
+                task = self._run_task
+                np.copyto(self._u, task.u_ff[0] if task.u_hold is None else task.u_hold)
                 return self._u
             self.state = 'running'
             self.start_stamp_ns = stamp_ns
