@@ -38,9 +38,9 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 TABLE_3_1_J1 = ((10.0, 0.2300, 0.1000), (10.293, 0.3493, 0.1257))
-FULL = dict(sweep_duration=30.0, sweep_band=(1.0, 50.0), sines=list(np.geomspace(5.0, 40.0, 12)),
+FULL = dict(sweep_duration=30.0, sweep_band=(1.0, 50.0), sines=list(np.geomspace(4.0, 28.0, 14)),
             dwell=1.0, settle=0.5, iterations=65, dob_per_decade=1.0, ilc=20)
-QUICK = dict(sweep_duration=6.0, sweep_band=(2.0, 30.0), sines=list(np.geomspace(5.0, 30.0, 8)),
+QUICK = dict(sweep_duration=6.0, sweep_band=(2.0, 30.0), sines=list(np.geomspace(4.0, 28.0, 9)),
              dwell=0.4, settle=0.2, iterations=22, dob_per_decade=0.34, ilc=3)
 
 
@@ -452,6 +452,9 @@ def main():
     if interrupted:
         meta['interrupted'] = 'Ctrl-C: the steps after the interruption did not run'
     index = write_report(report_dir, sections, meta=meta)
+    with open(os.path.join(report_dir, 'report.json'), 'w', encoding='utf-8') as fh:
+        json.dump({'meta': meta, 'sections': [dict(vars(sec), rows=[vars(r) for r in sec.rows])
+                                              for sec in sections]}, fh, indent=1, default=str)
     print()
     print(summary_text(sections))
     print(f'\n[demo] {wall:.0f} s wall in all; report {os.path.relpath(index, ROOT)}; '
