@@ -62,6 +62,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
+from flexbot_runtime.rclpy_private import take_queued
+
 from .schema import SchemaError
 from .writer import DEFAULT_CHUNK_SIZE, BagWriter, qos_profiles_yaml
 
@@ -429,17 +431,10 @@ class Recorder(Node):
                     # Take what else is queued on this subscription now, rather than one
                     # message per executor wake-up: rclpy's Python executors spend ~100 us per
                     # wake, a take costs a few. Later wake-ups then find nothing and skip.
-                    sub = cell[0]
-                    try:
-                        with sub.handle:
-                            take = sub.handle.take_message
-                            for _ in range(drain):
-                                got = take(sub.msg_type, True)
-                                if got is None:
-                                    break
-                                data, info = got
-                                recv = info['received_timestamp'] or now()
-                                writer.write(cid, data, recv, info['source_timestamp'] or recv)
+                    try:            # rclpy's private surface: flexbot_runtime only
+                        for data, info in take_queued(cell[0], drain):
+                            recv = info['received_timestamp'] or now()
+                            writer.write(cid, data, recv, info['source_timestamp'] or recv)
                     except Exception:  # destroyed meanwhile (stop): nothing more to take
                         pass
 
