@@ -543,7 +543,11 @@ class ServoSupervisor(Node):
         q = q_now + np.outer(blend, q_goal - q_now)
         traj = from_dense(q, loop.dt)
         saved = core.task
-        move = core.prepare_trajectory(traj, 'move_to_start')
+        try:
+            move = core.prepare_trajectory(traj, 'move_to_start')
+        except ValueError as exc:           # e.g. identification mode: say so, end the run
+            self.get_logger().warn(f'cannot drive to the start: {exc}')
+            return 'aborted'
         with loop.lock:
             core.task = None
             core.install_task(move)
