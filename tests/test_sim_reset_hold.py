@@ -10,7 +10,15 @@ Q = [0.3, 0.6, 0.6, 0.2, -1.2, 0.1]
 
 def test_reset_places_the_motor_or_the_load(graph):
     from flexbot_sim.sim_node import SimNode
-    sim = graph.add(SimNode(context=graph.context))
+    # not spun: the reset's state is read before any sample steps it on
+    sim = SimNode(context=graph.context)
+    try:
+        _check(sim)
+    finally:
+        sim.destroy_node()
+
+
+def _check(sim):
     robot, p = sim.robot, sim.params
     r = sim.on_reset(Reset.Request(position=Q, hold_motor=True), Reset.Response())
     assert r.success, r.message

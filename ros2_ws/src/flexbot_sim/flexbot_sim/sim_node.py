@@ -284,8 +284,8 @@ class SimNode(Node):
         sec, nsec = self._stamp                    # of the sample publish_sample just sent
         u = self._controller.answer(sec, nsec, self._enc_pos, self._enc_vel, self.robot.q)
         if u is None or not math.isfinite(np.add.reduce(u)):
+            self.robot.set_brakes(np.ones(6, dtype=bool))     # brakes first, then report
             self._reject('the coupled controller gave no finite torque')
-            self.robot.set_brakes(np.ones(6, dtype=bool))
             self.tau[:] = 0.0
             return False
         self.tau[:] = u
