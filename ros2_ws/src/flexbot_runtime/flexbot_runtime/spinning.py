@@ -102,3 +102,37 @@ def quiet_at_shutdown(callback):
                 raise
             return None
     return wrapper
+
+
+def run_supervision_node(make_node, name, ready_message=None, args=None, num_threads=4):
+    """The ``main()`` of a supervision node (tuner, identifier, shaper): rclpy up, the node on a
+    MultiThreadedExecutor (its long actions block one thread while they wait for the servo's
+    services on the others) until Ctrl-C or SIGTERM, everything torn down. A ValueError from
+    the node's constructor (a bad parameter) is one FATAL line and exit code 2. Returns the exit
+    code."""
+    from rclpy.executors import MultiThreadedExecutor
+    rclpy.init(args=args)
+    node = executor = None
+    try:
+        node = make_node()
+        executor = MultiThreadedExecutor(num_threads=num_threads)
+        executor.add_node(node)
+        if ready_message:
+            node.get_logger().info(ready_message)
+        executor.spin()
+    except KeyboardInterrupt:
+        pass
+    except ValueError as exc:                 # a bad parameter
+        rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
+        return 2
+    except Exception as exc:  # noqa: BLE001 - ExternalShutdownException: the shutdown awaited
+        from rclpy.executors import ExternalShutdownException
+        if not isinstance(exc, ExternalShutdownException):
+            raise
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

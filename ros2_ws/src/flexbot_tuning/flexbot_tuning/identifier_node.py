@@ -28,8 +28,9 @@ import rclpy.duration
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+
+from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flexbot_description.linearize import two_mass_parameters
@@ -449,26 +450,7 @@ class IdentifierNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = executor = None
-    try:
-        node = IdentifierNode()
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        node.get_logger().info(f'identifier ready: action {ACTION}')
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        rclpy.logging.get_logger('identifier').fatal(f'cannot start: {exc}')
-        return 2
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_supervision_node(IdentifierNode, 'identifier', f'identifier ready: action {ACTION}', args=args)
 
 
 if __name__ == '__main__':

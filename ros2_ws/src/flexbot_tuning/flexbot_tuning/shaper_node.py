@@ -21,8 +21,9 @@ from flexbot_msgs.srv import GetGains, RunIteration, SetPayload, SetTrajectory
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+
+from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flexbot_tuning.shaping import (JOINT_NAMES, Cancelled, Goal, Run, ServoPort, ShapingError,
@@ -255,26 +256,7 @@ class ShaperNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    executor = None
-    try:
-        node = ShaperNode()
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        rclpy.logging.get_logger('shaper').fatal(f'cannot start: {exc}')
-        return 2
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_supervision_node(ShaperNode, 'shaper', None, args=args)
 
 
 if __name__ == '__main__':

@@ -36,8 +36,9 @@ from flexbot_msgs.srv import (CheckDob, GetGains, InitialGains, RunIteration, Se
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+
+from flexbot_runtime.spinning import run_supervision_node
 
 from flexbot_tuning.esc import DEFAULT_WINDOW
 from flexbot_tuning.tuning_run import (JOINT_NAMES, EscTuning, IterationData, ServoError,
@@ -428,28 +429,8 @@ class TunerNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    executor = None
-    try:
-        node = TunerNode()
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        node.get_logger().info('tuner ready: action /flexbot/tuning/tune, services '
-                               '/flexbot/tuning/initial_gains, /flexbot/tuning/check_dob')
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:                 # a bad parameter
-        rclpy.logging.get_logger('tuner').fatal(f'cannot start: {exc}')
-        return 2
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_supervision_node(TunerNode, 'tuner', ('tuner ready: action /flexbot/tuning/tune, services '
+                                '/flexbot/tuning/initial_gains, /flexbot/tuning/check_dob'), args=args)
 
 
 if __name__ == '__main__':
