@@ -445,6 +445,7 @@ class ServoSupervisor(Node):
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
         if not done.wait(timeout):
+            client.remove_pending_request(future)
             return None
         return future.result()
 
@@ -495,6 +496,13 @@ class ServoSupervisor(Node):
             # after we gave up would move the robot under a running iteration)
             reply = self._call(self.c_reset, reset, float(
                 self.get_parameter('reset_timeout').value))
+            if reply is None and attempt < attempts:
+                # no answer at all: a request or its reply lost in DDS (it happens around
+                # rediscovery and on a starved machine); resetting again is safe, the sim
+                # serves requests in order and the start is planned from the reply we get
+                self.get_logger().warn(f'sim/reset did not answer (attempt {attempt}): '
+                                       'asking again')
+                continue
             if reply is None or not reply.success:
                 break
             # start a fixed number of samples after the reset (the robot rests under the
