@@ -16,6 +16,7 @@
   <exec_depend>flexbot_msgs</exec_depend>
   <exec_depend>flexbot_control</exec_depend>
   <exec_depend>flexbot_description</exec_depend>
+  <exec_depend>flexbot_runtime</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
