@@ -13,7 +13,6 @@ with the three start states, measured on the composed stack through the servo's 
 import argparse
 import os
 import sys
-import threading
 
 import numpy as np
 
@@ -21,15 +20,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 
 
 def run(task, hold_motor, deflection, domain):
-    import rclpy
-    from flexbot_control.servo_node import spin_supervisor
-    from flexbot_control.stack import build_stack
     from flexbot_msgs.srv import RunIteration, SetTrajectory
-    from flexbot_runtime.spinning import make_loop_executor, spin_until_shutdown
-    ctx = rclpy.Context()
-    args = ['--ros-args', '-p', f'servo:deflection_compensation:={str(deflection).lower()}']
-    rclpy.init(context=ctx, domain_id=domain, args=args)
-    nodes, sup = build_stack(ctx, with_recorder=False, coupling='direct')
+    from harness import ComposedStack
+    stack = ComposedStack(domain, args=['--ros-args', '-p', 'servo:deflection_compensation:='
+                                        f'{str(deflection).lower()}'])
+    sup = stack.supervisor
     if not hold_motor:                       # the old start: the load placed on the posture
         call = sup._call
 
@@ -38,27 +33,12 @@ def run(task, hold_motor, deflection, domain):
                 request.hold_motor = False
             return call(client, request, timeout)
         sup._call = call_load_placed
-    executor = make_loop_executor(ctx)
-    for n in nodes:
-        executor.add_node(n)
-    sup_exec, _ = spin_supervisor(sup, ctx)
-    spinner = threading.Thread(target=spin_until_shutdown, args=(executor, ctx), daemon=True)
-    spinner.start()
-    client = rclpy.create_node('start_state_client', context=ctx)
-    cexec = make_loop_executor(ctx)
-    cexec.add_node(client)
     try:
-        def srv(kind, name, req, timeout=60.0):
-            cli = client.create_client(kind, name)
-            if not cli.wait_for_service(timeout_sec=20.0):
-                raise RuntimeError(f'{name} not available')
-            fut = cli.call_async(req)
-            cexec.spin_until_future_complete(fut, timeout_sec=timeout)
-            return fut.result()
-        r = srv(SetTrajectory, '/flexbot/servo/set_trajectory', SetTrajectory.Request(task=task))
+        r = stack.call(SetTrajectory, '/flexbot/servo/set_trajectory',
+                       SetTrajectory.Request(task=task))
         assert r.success, r.message
-        r = srv(RunIteration, '/flexbot/servo/run_iteration',
-                RunIteration.Request(return_signals=True))
+        r = stack.call(RunIteration, '/flexbot/servo/run_iteration',
+                       RunIteration.Request(return_signals=True))
         assert r.success, r.message
         res, sig = r.result, r.signals
         n = res.samples
@@ -70,9 +50,7 @@ def run(task, hold_motor, deflection, domain):
         share = per_sample[:first, j].sum() / per_sample[:, j].sum()
         return res.cost, res.joint_cost[j], share, res.load_error_rms[j]
     finally:
-        sup_exec.shutdown(timeout_sec=2.0)
-        ctx.try_shutdown()
-        spinner.join(5.0)
+        stack.close()
 
 
 def main():

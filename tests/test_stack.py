@@ -13,7 +13,7 @@ import pytest
 from flexbot_msgs.msg import MotorCommand, SimStatus
 from flexbot_msgs.srv import Reset, RunIteration, SetTrajectory
 
-from harness import InProcessGraph, allocate_domain_id, wait_for
+from harness import ComposedStack, InProcessGraph, allocate_domain_id, wait_for
 
 
 class Stack:
@@ -106,56 +106,23 @@ def test_direct_and_topic_coupling_run_the_same_iteration(ros_env):
 def test_realtime_mode_with_the_direct_coupling_runs_the_lockstep_iteration(ros_env):
     """sim mode realtime: the sim steps on the wall clock; the coupled servo answers every
     sample at once, so the iteration equals the lockstep one and lasts its real time."""
-    import time as _time
-
-    import rclpy
-    from flexbot_control.servo_node import spin_supervisor
-    from flexbot_control.stack import build_stack
-    from flexbot_runtime.spinning import make_loop_executor, spin_until_shutdown
     lockstep = run_arc('direct')
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=allocate_domain_id(),
-               args=['--ros-args', '-p', 'sim:mode:=realtime'])
-    nodes, sup = build_stack(ctx, with_recorder=False, coupling='direct')
-    assert nodes[0].mode == 'realtime'
-    executor = make_loop_executor(ctx)
-    for n in nodes:
-        executor.add_node(n)
-    sup_exec, _ = spin_supervisor(sup, ctx)
-    import threading
-    spinner = threading.Thread(target=spin_until_shutdown, args=(executor, ctx), daemon=True)
-    spinner.start()
-    client = rclpy.create_node('rt_client', context=ctx)
-    cexec = make_loop_executor(ctx)
-    cexec.add_node(client)
+    stack = ComposedStack(allocate_domain_id(), args=['--ros-args', '-p', 'sim:mode:=realtime'])
     try:
-        def call(srv, name, req, timeout):
-            cli = client.create_client(srv, name)
-            assert cli.wait_for_service(timeout_sec=20.0), name
-            fut = cli.call_async(req)
-            cexec.spin_until_future_complete(fut, timeout_sec=timeout)
-            assert fut.done(), f'no answer from {name}'
-            return fut.result()
-        assert call(SetTrajectory, '/flexbot/servo/set_trajectory',
-                    SetTrajectory.Request(task='arc:joint_1'), 30).success
-        t0 = _time.monotonic()
-        r = call(RunIteration, '/flexbot/servo/run_iteration', RunIteration.Request(), 60)
-        wall = _time.monotonic() - t0
+        assert stack.sim.mode == 'realtime'
+        assert stack.call(SetTrajectory, '/flexbot/servo/set_trajectory',
+                          SetTrajectory.Request(task='arc:joint_1'), 30).success
+        t0 = time.monotonic()
+        r = stack.call(RunIteration, '/flexbot/servo/run_iteration', RunIteration.Request(), 60)
+        wall = time.monotonic() - t0
         assert r.success, r.message
         assert r.result.cost == pytest.approx(lockstep.cost, rel=1e-12)
         assert r.result.samples == lockstep.samples
         task_s = r.result.samples * r.result.sample_time
         assert task_s <= wall < task_s + 5.0, (wall, task_s)   # real time, not faster
-        assert nodes[0].late == 0 and nodes[0].missing == 0
+        assert stack.sim.late == 0 and stack.sim.missing == 0
     finally:
-        sup_exec.shutdown(timeout_sec=2.0)
-        ctx.try_shutdown()
-        spinner.join(5.0)
-        for n in nodes + [sup, client]:
-            try:
-                n.destroy_node()
-            except Exception:  # noqa: BLE001
-                pass
+        stack.close()
 
 
 class NaNController:

@@ -5,43 +5,22 @@ realisation) outside the loop's lock and hold it only to swap references; no com
 missing and the sample stream keeps its pace."""
 import time
 
-import rclpy
 from flexbot_msgs.msg import JointGains
 from flexbot_msgs.srv import SetGains, SetMode, SetTrajectory
 
-from harness import allocate_domain_id, wait_for
+from harness import ComposedStack, allocate_domain_id, wait_for
 
 
 def test_reconfiguration_in_realtime_holds_the_loop_lock_only_to_swap(ros_env):
-    import threading
-
-    from flexbot_control.servo_node import spin_supervisor
-    from flexbot_control.stack import build_stack
-    from flexbot_runtime.spinning import make_loop_executor, spin_until_shutdown
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=allocate_domain_id(),
-               args=['--ros-args', '-p', 'sim:mode:=realtime', '-p',
-                     'sim:brakes_on_start:=false'])
-    nodes, sup = build_stack(ctx, with_recorder=False, coupling='direct')
-    sim = nodes[0]
-    executor = make_loop_executor(ctx)
-    for n in nodes:
-        executor.add_node(n)
-    sup_exec, _ = spin_supervisor(sup, ctx)
-    spinner = threading.Thread(target=spin_until_shutdown, args=(executor, ctx), daemon=True)
-    spinner.start()
-    client = rclpy.create_node('offloop_client', context=ctx)
-    cexec = make_loop_executor(ctx)
-    cexec.add_node(client)
+    stack = ComposedStack(allocate_domain_id(),
+                          args=['--ros-args', '-p', 'sim:mode:=realtime', '-p',
+                                'sim:brakes_on_start:=false'])
+    sim, sup = stack.sim, stack.supervisor
     try:
         def call(srv, name, req, timeout=60.0):
-            cli = client.create_client(srv, name)
-            assert cli.wait_for_service(timeout_sec=20.0), name
             t0 = time.perf_counter()
-            fut = cli.call_async(req)
-            cexec.spin_until_future_complete(fut, timeout_sec=timeout)
-            assert fut.done(), f'no answer from {name}'
-            return fut.result(), time.perf_counter() - t0
+            result = stack.call(srv, name, req, timeout)
+            return result, time.perf_counter() - t0
 
         wait_for(lambda: sim.k > 2000, 30.0, what='the sim streaming in real time')
         late0, missing0, k0, t0 = sim.late, sim.missing, sim.k, time.monotonic()
@@ -79,11 +58,4 @@ def test_reconfiguration_in_realtime_holds_the_loop_lock_only_to_swap(ros_env):
         print(f'stepped {stepped:.2f} s of samples in {elapsed:.2f} s of wall time')
         assert stepped > 0.0
     finally:
-        sup_exec.shutdown(timeout_sec=2.0)
-        ctx.try_shutdown()
-        spinner.join(5.0)
-        for n in nodes + [sup, client]:
-            try:
-                n.destroy_node()
-            except Exception:  # noqa: BLE001
-                pass
+        stack.close()
