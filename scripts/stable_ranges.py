@@ -2,8 +2,8 @@
 """Stable gain ranges of the simulated arm, measured through the servo's services.
 
 The composed stack (flexbot_control.stack.build_stack, direct coupling, no recorder) runs in
-process; for each joint and gain the script forces that one gain (servo/set_gains with
-force=true, every other gain at Table 3.1's initial values, flexbot_control.cascade), loads
+process (flexbot_tuning.stack_runner.StackRunner on ROS_DOMAIN_ID, default 77); for each joint
+and gain the script forces that one gain (servo/set_gains with force=true, every other gain at Table 3.1's initial values, flexbot_control.cascade), loads
 ``arc:<joint>`` (servo/set_trajectory) and runs it (servo/run_iteration with the signals).
 An iteration is
 
@@ -20,12 +20,13 @@ joint with the drive under the sampled P-PI cascade).  Also checks that Table 3.
 final gains and Table 2.1's holding gains (Ki = 0) run every joint's arc ok.
 
 Usage: python scripts/stable_ranges.py [--joints 1,4,6] [--tolerance 0.1] [--no-tables]
+                                       [--json out.json]
 """
 import argparse
+import json
 import math
 import os
 import sys
-import threading
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -45,83 +46,13 @@ SCANS = [
 ]
 
 
-class InProcessStack:
-    """sim + servo composed in this process with a client node (cf. tests/test_stack.py)."""
-
-    def __init__(self):
-        import rclpy
-        from rclpy.experimental import EventsExecutor
-        from flexbot_control.servo_node import spin_supervisor
-        from flexbot_control.stack import build_stack
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '77')))
-        self.executor = EventsExecutor(context=self.ctx)
-        nodes, self.sup = build_stack(self.ctx, with_recorder=False, coupling='direct')
-        self.nodes = nodes
-        for n in nodes:
-            self.executor.add_node(n)
-        self.sup_exec, _ = spin_supervisor(self.sup, self.ctx)
-        self.client = rclpy.create_node('stable_ranges_client', context=self.ctx)
-        self.executor.add_node(self.client)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-        self.torque_limit = np.asarray(nodes[1].core.torque_limit, dtype=float)
-        self.dt = float(nodes[1].core.dt)
-
-    def _spin(self):
-        while not self._stop.is_set() and self.ctx.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.02)
-            except Exception:  # noqa: BLE001 - shutdown races end the spin
-                if self._stop.is_set() or not self.ctx.ok():
-                    break
-                raise
-
-    def call(self, srv, name, request, timeout=120.0):
-        cli = self.client.create_client(srv, name)
-        if not cli.wait_for_service(timeout_sec=20.0):
-            raise RuntimeError(f'{name} not available')
-        fut = cli.call_async(request)
-        end = time.monotonic() + timeout
-        while not fut.done():
-            if time.monotonic() > end:
-                raise RuntimeError(f'no answer from {name}')
-            time.sleep(0.005)
-        self.client.destroy_client(cli)
-        return fut.result()
-
-    def close(self):
-        self.sup_exec.shutdown(timeout_sec=2.0)
-        self._stop.set()
-        self._thread.join(5.0)
-        self.executor.shutdown(timeout_sec=2.0)
-        for n in self.nodes + [self.sup, self.client]:
-            try:
-                n.destroy_node()
-            except Exception:  # noqa: BLE001
-                pass
-        self.ctx.try_shutdown()
-
-
 def run_arc(stack, joint, gains):
-    """Force ``gains`` (dict of 6-arrays), run arc:joint_<joint+1>; (verdict, detail)."""
-    from flexbot_msgs.msg import JointGains
-    from flexbot_msgs.srv import RunIteration, SetGains, SetTrajectory
+    """Force ``gains`` (dict of 6-arrays), run arc:joint_<joint+1> on ``stack`` (a
+    flexbot_tuning.stack_runner.StackRunner); (verdict, detail)."""
     from flexbot_control.chatter import LEVEL, detect, tail_level
-    req = SetGains.Request(force=True, gains=[
-        JointGains(name=f'joint_{i + 1}', kp=float(gains['kp'][i]), kv=float(gains['kv'][i]),
-                   ki=float(gains['ki'][i])) for i in range(6)])
-    r = stack.call(SetGains, '/flexbot/servo/set_gains', req)
-    if not r.success:
-        raise RuntimeError(r.message)
-    r = stack.call(SetTrajectory, '/flexbot/servo/set_trajectory',
-                   SetTrajectory.Request(task=f'arc:joint_{joint + 1}'))
-    if not r.success:
-        raise RuntimeError(r.message)
-    r = stack.call(RunIteration, '/flexbot/servo/run_iteration',
-                   RunIteration.Request(return_signals=True))
+    stack.set_gains(gains, force=True, timeout=120.0)
+    stack.set_trajectory(f'arc:joint_{joint + 1}', timeout=120.0)
+    r = stack.run_iteration(return_signals=True, timeout=120.0)
     res = r.result
     tau = np.asarray(r.signals.torque, dtype=float).reshape(-1, 6)
     if res.status in ('unstable', 'limit'):
@@ -138,7 +69,9 @@ def run_arc(stack, joint, gains):
     return 'ok', f'cost {res.cost:.4g}, tail level {lv[0]:.2g}'
 
 
-def scan(stack, joint, gain, start, tol, log):
+def scan(stack, joint, gain, start, tol, log, trials=None):
+    """(largest ok value or None, (smallest failing value, its verdict)); every iteration run
+    is appended to ``trials`` as (joint, gain, value, verdict, detail) if given."""
     from flexbot_control.cascade import TABLE_3_1_INITIAL
 
     def trial(value):
@@ -146,6 +79,8 @@ def scan(stack, joint, gain, start, tol, log):
         g[gain][joint] = value
         verdict, detail = run_arc(stack, joint, g)
         log(f'  J{joint + 1} {gain}={value:.5g}: {verdict} ({detail})')
+        if trials is not None:
+            trials.append((joint + 1, gain, float(value), verdict, detail))
         return verdict, detail
     v0, _ = trial(start)
     if v0 != 'ok':
@@ -195,14 +130,25 @@ def main():
     ap.add_argument('--no-tables', action='store_true',
                     help='skip the check of the Table 2.1 / 3.1 gains')
     ap.add_argument('--quiet', action='store_true')
+    ap.add_argument('--json', default=None,
+                    help='also write the verdicts and limits found as JSON (no timings)')
     args = ap.parse_args()
-    joints = {int(j) - 1 for j in args.joints.split(',')}
+    try:
+        joints = {int(j) - 1 for j in args.joints.split(',') if j.strip()}
+    except ValueError:
+        ap.error(f'--joints must be joint numbers 1-6 separated by commas, got {args.joints!r}')
+    if not joints or not joints <= set(range(6)):
+        ap.error(f'--joints must be joint numbers 1-6 separated by commas, got {args.joints!r}')
+    if not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        ap.error('--tolerance must be > 0')
     log = (lambda s: None) if args.quiet else (lambda s: print(s, flush=True))
     from flexbot_control.cascade import (TABLE_3_1_FINAL, TABLE_3_1_INITIAL,
                                          identification_gains)
-    stack = InProcessStack()
+    from flexbot_tuning.stack_runner import StackRunner
+    stack = StackRunner(int(os.environ.get('ROS_DOMAIN_ID', '77')),
+                        client_name='stable_ranges_client')
     t0 = time.monotonic()
-    rows = []
+    rows, trials = [], []
     try:
         if not args.no_tables:
             holding = identification_gains(0)
@@ -219,7 +165,7 @@ def main():
         for joint, gain, start, diss in SCANS:
             if joint not in joints:
                 continue
-            lo, (hi, bad) = scan(stack, joint, gain, start, args.tolerance, log)
+            lo, (hi, bad) = scan(stack, joint, gain, start, args.tolerance, log, trials)
             results.append((joint, gain, start, lo, hi, bad, diss,
                             linear_limit(joint, gain, start)))
     finally:
@@ -241,6 +187,16 @@ def main():
         lo_s = f'{lo:.4g}' if lo is not None else f'fails at start {start:g}'
         print(f'| J{joint + 1} | {gain.capitalize()} | {lo_s} | {hi:.4g} | {bad} | {lin_s} | '
               f'{diss} |')
+    if args.json:
+        scans = [{'joint': joint + 1, 'gain': gain, 'start': start, 'ok_up_to': lo,
+                  'fails_at': None if math.isinf(hi) else hi, 'how': bad,
+                  'linear_model': None if not lin_ else [float(x) for x in lin_],
+                  'dissertation': diss}
+                 for joint, gain, start, lo, hi, bad, diss, lin_ in results]
+        with open(args.json, 'w', encoding='utf-8') as f:
+            json.dump({'joints': sorted(j + 1 for j in joints), 'tolerance': args.tolerance,
+                       'tables': rows, 'scans': scans, 'trials': trials}, f, indent=1)
+        print(f'json: {args.json}')
 
 
 if __name__ == '__main__':

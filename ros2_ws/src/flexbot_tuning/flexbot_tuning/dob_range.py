@@ -38,11 +38,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import functools
 import math
-import multiprocessing as mp
 import os
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass
 
@@ -169,195 +168,63 @@ def format_interval(iv, unit=''):
     return s + (f' ({", ".join(edges)})' if edges else '')
 
 
-# ---- the stack (one per process) ----------------------------------------------------------------
-class StackRunner:
-    """The composed stack (sim + servo, direct coupling, no recorder) in this process on ROS
-    domain ``domain_id`` with a client node; :meth:`run` one :class:`Job`."""
-
-    def __init__(self, domain_id, joint, c_gains, task, q_bandwidth=20.0, log_level='warn'):
-        import rclpy
-        from flexbot_control.servo_node import spin_supervisor
-        from flexbot_control.stack import build_stack
-        from rclpy.experimental import EventsExecutor
-        self.joint, self.j = joint, int(joint.split('_')[1]) - 1
-        self.c = {k: np.asarray(v, float).copy() for k, v in c_gains.items()}
-        self.task, self.q_bandwidth = task, float(q_bandwidth)
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=int(domain_id),
-                   args=['--ros-args', '--log-level', log_level])
-        self.executor = EventsExecutor(context=self.ctx)
-        self.nodes, self.sup = build_stack(self.ctx, with_recorder=False, coupling='direct')
-        for n in self.nodes:
-            self.executor.add_node(n)
-        self.sup_exec, _ = spin_supervisor(self.sup, self.ctx)
-        self.client = rclpy.create_node('dob_range_client', context=self.ctx)
-        self.executor.add_node(self.client)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True, name='dob-range-spin')
-        self._thread.start()
-        core = self.nodes[1].core
-        self.dt, self.torque_limit = float(core.dt), np.asarray(core.torque_limit, float).copy()
-        self._clients = {}
-        self._loaded = False
-
-    def _spin(self):
-        while not self._stop.is_set() and self.ctx.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.02)
-            except Exception:  # noqa: BLE001 - shutdown races end the spin
-                if self._stop.is_set() or not self.ctx.ok():
-                    break
-                raise
-
-    def call(self, srv, name, request, timeout=30.0):
-        cli = self._clients.get(name)
-        if cli is None:
-            cli = self._clients[name] = self.client.create_client(srv, name)
-            if not cli.wait_for_service(timeout_sec=30.0):
-                raise TimeoutError(f'{name} not available')
-        fut = cli.call_async(request)
-        end = time.monotonic() + timeout
-        while not fut.done():
-            if time.monotonic() > end:
-                cli.remove_pending_request(fut)
-                raise TimeoutError(f'no answer from {name} within {timeout:g} s')
-            time.sleep(0.002)
-        return fut.result()
-
-    def _ok(self, reply, what):
-        if not reply.success:
-            raise RuntimeError(f'{what}: {reply.message}')
-        return reply
-
-    def _gain_msgs(self, g):
-        from flexbot_msgs.msg import JointGains
-        return [JointGains(name=f'joint_{i + 1}', kp=float(g['kp'][i]), kv=float(g['kv'][i]),
-                           ki=float(g['ki'][i])) for i in range(6)]
-
-    def run(self, job: Job) -> SimVerdict:
-        from flexbot_msgs.msg import JointGains
-        from flexbot_msgs.srv import RunIteration, SetGains, SetMode, SetTrajectory
-        if not self._loaded:
-            self._ok(self.call(SetTrajectory, '/flexbot/servo/set_trajectory',
-                               SetTrajectory.Request(task=self.task)), 'set_trajectory')
-            self._loaded = True
-        g = {k: v.copy() for k, v in self.c.items()}
-        g[job.axis][self.j] = float(job.value)
-        self._ok(self.call(SetMode, '/flexbot/servo/set_mode', SetMode.Request(mode='pid')),
-                 'set_mode pid')
-        try:
-            if job.mode == 'pid':
-                self._ok(self.call(SetGains, '/flexbot/servo/set_gains',
-                                   SetGains.Request(gains=self._gain_msgs(g), force=True)),
-                         'set_gains')
-            else:
-                self._ok(self.call(SetGains, '/flexbot/servo/set_gains',
-                                   SetGains.Request(gains=self._gain_msgs(self.c))), 'set_gains C')
-                ct = JointGains(name=self.joint, kp=float(g['kp'][self.j]),
-                                kv=float(g['kv'][self.j]), ki=float(g['ki'][self.j]))
-                self._ok(self.call(SetMode, '/flexbot/servo/set_mode',
-                                   SetMode.Request(mode='dob', tuned_gains=[ct],
-                                                   q_bandwidth=self.q_bandwidth)),
-                         'set_mode dob')
-        except RuntimeError as exc:
-            return SimVerdict(False, 'refused', 'refused', str(exc))
-        r = self.call(RunIteration, '/flexbot/servo/run_iteration',
-                      RunIteration.Request(return_signals=True), timeout=300.0)
-        res, sig = r.result, r.signals
-        if not res.status:                 # refused before it ran (no result)
-            return SimVerdict(False, 'error', 'error', r.message)
-        n = len(sig.joint_names) or 6
-        tau = np.asarray(sig.torque, float).reshape(-1, n)
-        pos = np.asarray(sig.motor_position, float).reshape(-1, n)
-        ref = np.asarray(sig.motor_position_ref, float).reshape(-1, n)
-        err = ref[:, self.j] - pos[:, self.j] if pos.size else np.zeros(tau.shape[0])
-        return judge(res.status, res.message, tau, err, self.j, self.dt, self.torque_limit,
-                     float(res.cost))
-
-    def close(self):
-        try:
-            self.sup_exec.shutdown(timeout_sec=2.0)
-        finally:
-            self._stop.set()
-            self._thread.join(5.0)
-            self.executor.shutdown(timeout_sec=2.0)
-            for n in self.nodes + [self.sup, self.client]:
-                try:
-                    n.destroy_node()
-                except Exception:  # noqa: BLE001 - shutting down
-                    pass
-            self.ctx.try_shutdown()
-
-
-def _worker(domain_id, joint, c_gains, task, q_bandwidth, jobs, out):
-    """A process: one stack, the jobs (index, Job) in order, results onto the queue ``out``."""
-    runner = None
+# ---- the iterations (flexbot_tuning.stack_runner: one stack per process) -----------------------
+def run_job(runner, job, joint, c_gains, task, q_bandwidth=20.0) -> SimVerdict:
+    """One :class:`Job` on a :class:`flexbot_tuning.stack_runner.StackRunner`: C with the job's
+    gain changed, forced in pid mode or as C_t in DOB mode (C set, checked, first); the verdict
+    of :func:`judge`.  A step the servo refuses is the verdict ``refused``."""
+    from .stack_runner import Refused
+    j = int(joint.split('_')[1]) - 1
+    c = {k: np.asarray(v, float).copy() for k, v in c_gains.items()}
+    g = {k: v.copy() for k, v in c.items()}
+    g[job.axis][j] = float(job.value)
     try:
-        runner = StackRunner(domain_id, joint, c_gains, task, q_bandwidth)
-        dead = None
-        for idx, job in jobs:
-            if dead is not None:       # a stack that stopped answering serves nothing more
-                out.put((idx, asdict(SimVerdict(False, 'error', 'error', dead))))
-                continue
-            try:
-                v = runner.run(job)
-            except Exception as exc:  # noqa: BLE001 - reported per job, the others go on
-                v = SimVerdict(False, 'error', 'error', f'{type(exc).__name__}: {exc}')
-                if isinstance(exc, TimeoutError):
-                    dead = f'stack stopped answering: {exc}'
-            out.put((idx, asdict(v)))
-    except Exception as exc:  # noqa: BLE001 - the stack itself failed: every job errs
-        for idx, _ in jobs:
-            out.put((idx, asdict(SimVerdict(False, 'error', 'error', f'stack: {exc}'))))
-    finally:
-        if runner is not None:
-            runner.close()
-        out.put(None)
+        if job.mode == 'pid':
+            r = runner.iterate(task, g, 'pid')
+        else:
+            r = runner.iterate(task, c, 'dob', joint=j,
+                               tuned=(g['kp'][j], g['kv'][j], g['ki'][j]),
+                               q_bandwidth=q_bandwidth)
+    except Refused as exc:
+        if exc.what == 'set_trajectory':
+            raise
+        return SimVerdict(False, 'refused', 'refused', str(exc))
+    res, sig = r.result, r.signals
+    if not res.status:                 # refused before it ran (no result)
+        return SimVerdict(False, 'error', 'error', r.message)
+    n = len(sig.joint_names) or 6
+    tau = np.asarray(sig.torque, float).reshape(-1, n)
+    pos = np.asarray(sig.motor_position, float).reshape(-1, n)
+    ref = np.asarray(sig.motor_position_ref, float).reshape(-1, n)
+    err = ref[:, j] - pos[:, j] if pos.size else np.zeros(tau.shape[0])
+    return judge(res.status, res.message, tau, err, j, runner.dt, runner.torque_limit,
+                 float(res.cost))
 
 
-def base_domain_id():
-    """Domains for the workers: ROS_DOMAIN_ID if set (then +0, +1, ...), else spread by pid in
-    10..99 like the test harness."""
-    env = os.environ.get('ROS_DOMAIN_ID')
-    if env and env.isdigit():
-        return int(env)
-    return 10 + (os.getpid() * 7) % 80
+def _run_job_dict(runner, job, joint, c_gains, task, q_bandwidth):
+    return asdict(run_job(runner, job, joint, c_gains, task, q_bandwidth))
 
 
 def simulate(jobs, joint, c_gains, task, workers=2, q_bandwidth=20.0, domain_id=None,
              progress=None):
     """Run ``jobs`` (list of Job) on ``workers`` stacks in separate processes (spawned, each on
-    its own ROS domain, domain_id + k); returns a SimVerdict per job in the jobs' order.  Jobs are
-    dealt round-robin; every iteration resets the sim, so the order does not matter."""
-    workers = max(1, min(int(workers), len(jobs))) if jobs else 1
-    base = base_domain_id() if domain_id is None else int(domain_id)
-    ctx = mp.get_context('spawn')
-    out = ctx.Queue()
-    chunks = [[(i, j) for i, j in enumerate(jobs) if i % workers == w] for w in range(workers)]
+    its own ROS domain, domain_id + k; stack_runner.run_jobs); returns a SimVerdict per job in
+    the jobs' order.  Every iteration resets the sim, so the order does not matter."""
+    from .stack_runner import run_jobs
     cg = {k: np.asarray(v, float).tolist() for k, v in c_gains.items()}
-    procs = [ctx.Process(target=_worker, args=(base + w, joint, cg, task, q_bandwidth, ch, out),
-                         daemon=True) for w, ch in enumerate(chunks)]
-    for p in procs:
-        p.start()
-    results = [None] * len(jobs)
-    done = 0
-    try:
-        while done < len(procs):
-            item = out.get(timeout=600.0)
-            if item is None:
-                done += 1
-                continue
-            idx, v = item
-            results[idx] = SimVerdict(**v)
-            if progress:
-                progress(jobs[idx], results[idx])
-    finally:
-        for p in procs:
-            p.join(timeout=30.0)
-            if p.is_alive():
-                p.terminate()
-    return [r if r is not None else SimVerdict(False, 'error', 'error', 'no result')
-            for r in results]
+    fn = functools.partial(_run_job_dict, joint=joint, c_gains=cg, task=task,
+                           q_bandwidth=float(q_bandwidth))
+
+    def as_verdict(ok, value):
+        return SimVerdict(**value) if ok else SimVerdict(False, 'error', 'error', value)
+
+    def report(idx, ok, value):
+        if progress:
+            progress(jobs[idx], as_verdict(ok, value))
+    out = run_jobs(fn, jobs, workers, domain_id, stack_kwargs={'log_level': 'warn',
+                                                                'client_name': 'dob_range_client'},
+                   progress=report)
+    return [as_verdict(ok, value) for ok, value in out]
 
 
 # ---- the study -----------------------------------------------------------------------------------
