@@ -391,6 +391,7 @@ class StepDecision:
     alpha: float
     accepted: bool
     reason: str = ''
+    cuts: tuple = ()            # the check that refused each smaller n (e.g. '[2]', '[3]')
 
 
 StepRule = Callable[[np.ndarray, np.ndarray, float, float, Optional[Callable]], StepDecision]
@@ -418,6 +419,7 @@ class IterationRecord:
     step_exponent: Optional[int] = None           # n_k of eq 3.16
     updated: bool = False
     note: str = ''
+    step_cuts: tuple = ()                         # StepDecision.cuts of the update
 
 
 class ExtremumSeeker:
@@ -547,6 +549,7 @@ class ExtremumSeeker:
 
         dec = self.step_rule(self.x.copy(), direction, self.alpha0, self.alpha_r, predict)
         rec.step_size, rec.step_exponent, rec.note = dec.alpha, dec.n, dec.reason
+        rec.step_cuts = tuple(getattr(dec, 'cuts', ()))
         self.step_size = dec.alpha
         if dec.accepted:
             self.x = np.asarray(dec.x, dtype=float).copy()

@@ -19,6 +19,13 @@ descent direction of eq 3.2 from :class:`flexbot_tuning.esc.ExtremumSeeker`)::
     +-- n <- n + 1  <---------------------------------------------------+
         n > n_max: REFUSE, stay at x_k (alpha_k = 0)
 
+In DOB mode (``barrier`` a :class:`flexbot_tuning.dob_barrier.DobBarrier`) checks [3] and [4]
+are the framework's: C_t^-1 stable and eq 4.7's small-gain margin < 1 on the continuous blocks
+[3], on the sampled blocks plus the servo's refusal rule (C_ue* of eq 4.3 stable) [4]; the
+closed-loop poles of C_t alone on the plant do not matter there (ch. 4).  Each decision lists
+the check that cut every reduced candidate (``StepDecision.cuts``), so a run can say whether
+the barrier or the step cap [2] made it shorten a step.
+
 [1] keeps the cascade's structure (eq 2.12 with positive gains); [2] keeps eq 3.9's "small
 stepsize" assumption measurable (off by default); [3] is the barrier's domain (sec 3.4: the
 poles must never cross -sigma_0); [4] is the servo's own refusal rule (a step it would refuse is
@@ -59,9 +66,12 @@ class StepSizeRule:
 
     def __init__(self, barrier: Barrier, n_max: int = 12, require_decrease: bool = False,
                  max_relative_step: Optional[float] = None):
-        if not isinstance(barrier, Barrier):
-            raise ValueError(f'barrier must be a flexbot_tuning.barrier.Barrier, got '
-                             f'{type(barrier).__name__}')
+        if not (isinstance(barrier, Barrier) or all(
+                callable(getattr(barrier, m, None)) for m in ('continuous_ok', 'sampled_ok',
+                                                               'value'))):
+            raise ValueError(f'barrier must be a flexbot_tuning.barrier.Barrier or have its '
+                             f'continuous_ok, sampled_ok and value (e.g. flexbot_tuning.'
+                             f'dob_barrier.DobBarrier), got {type(barrier).__name__}')
         if int(n_max) != n_max or n_max < 0:
             raise ValueError(f'n_max must be an integer >= 0, got {n_max!r}')
         if max_relative_step is not None and not (np.isfinite(max_relative_step)
@@ -107,11 +117,15 @@ class StepSizeRule:
             raise ValueError('require_decrease needs a predict(x) callable')
         current = float(predict(x)) if (self.require_decrease and predict) else None
         reason = ''
+        cuts = []                   # the check that cut each reduced candidate: '[2]', ...
         for n in range(self.n_max + 1):
             alpha = step_size(alpha0, alpha_r, n)
             cand = x - alpha * d
             ok, reason = self.check(x, cand, predict, current)
             if ok:
-                return StepDecision(cand, n, alpha, True, f'n = {n}: accepted')
+                why = (f' (cut by {", ".join(sorted(set(cuts)))})' if cuts else '')
+                return StepDecision(cand, n, alpha, True, f'n = {n}: accepted{why}',
+                                    tuple(cuts))
+            cuts.append(reason[:3])
         return StepDecision(x.copy(), self.n_max, 0.0, False,
-                            f'refused after n = {self.n_max} (last: {reason}); stay')
+                            f'refused after n = {self.n_max} (last: {reason}); stay', tuple(cuts))

@@ -241,6 +241,7 @@ class TunerNode(Node):
         self.create_service(CheckDob, '/flexbot/tuning/check_dob', self.on_check_dob,
                             callback_group=self.group)
         self.last_timing = {}
+        self.last_summary = None
 
     # -------------------------------------------------------------------- models
     def model(self, joint, posture=None):
@@ -311,6 +312,7 @@ class TunerNode(Node):
             error = str(exc)
         wall = time.perf_counter() - t0
         s = run.finish(cancelled=cancelled, error=error)
+        self.last_summary = s       # the whole history for in-process scripts (esc_dob.py)
         self._timing(s, wall, self.servo.round_trips - t_round0)
         result = self._result(s)
         try:

@@ -45,12 +45,31 @@ iteration's signals with the goal's weights (motor side: eq 3.27; load side: the
 definition, N e_l and its central difference).  The reported cost is performance + barrier
 B(x run) (eq 3.11), the quantity the result's ``best_cost`` ranks.
 
-DOB mode (ch. 4): ``set_mode dob`` once (C of eq 4.9 = the servo's cascade gains, Q of eq 4.11
-at 20 Hz), then every iteration's gains go through ``set_gains``, which in dob mode replaces
-C_t of eq 4.10 (the servo refuses a C_t whose C_ue* of eq 4.3 has unstable poles).  The barrier
-is then eq 3.13 on C_t with the nominal two-mass joint: below Q's bandwidth the DOB makes the
-plant look nominal, so C_t's loop on the nominal model is what the framework aims for (an
-approximation; the small-gain conditions are ``tuning/check_dob``'s).
+DOB mode (ch. 4; ESC on C_t is sec 6.2's future work).  The fixed C of eq 4.9 is x_1 and C_t of
+eq 4.10 starts at C: the run sets the servo to ``pid``, sends x_1 as the cascade gains (the
+servo's C is its cascade, eq 4.9), switches to ``dob`` (C_t = C, Q of eq 4.11 at the servo's
+default 20 Hz), and from then on every iteration's gains go through ``set_gains``, which in dob
+mode replaces C_t only (C untouched).  A restarted servo gets the same sequence again.
+
+Which barrier in dob mode.  Not eq 3.13: in the framework the loop is closed by C_ue* of
+eq 4.3, not by C_t, and its stability rests on eqs 4.6-4.7 (sec 4.3), not on the poles of C_t
+alone with the two-mass joint (eq 3.10) - the point of ch. 4 is that C_t may leave the range
+where it would stabilise the plant by itself (Table 4.1).  The barrier is eq 4.7's small-gain
+margin m = ||C_t^-1 C Q/(1 - Q + C G)||_inf on the same NOMINAL two-mass models, in the form
+of eq 3.13, B = gamma/(1 - m)^2 (:mod:`flexbot_tuning.dob_barrier`), continuous and sampled;
+eq 4.6 and C stabilising G are checked once at the start (a C that fails them is refused).  The
+step-size tree's hard constraints [3]/[4] become C_t^-1 stable, m < 1 (continuous / sampled)
+and the servo's own refusal rule (C_ue* stable).  Eq 4.7 is only sufficient, and its guarantee
+is what the barrier keeps: the Table 4.1 study found the DOB stable far outside it, so "no
+barrier, the servo's admission as the only guard" would also have been defensible; the
+guarantee was preferred because ESC here runs on a real (simulated) plant.  gamma follows the
+same rule as in pid mode (B(x_1) = J(x_1)/10); sigma_0 has no meaning here (a goal's non-zero
+sigma_0 is refused).  The cost side is unchanged: eq 3.27 on the motor-side error of the tuned
+joints (the servo computes it the same way in both modes), plus B.
+
+A servo that is in dob mode at the start: servo/get_gains then returns C_t, not its cascade, so
+the run reads the cascade by switching to pid first, and restores cascade, mode and C_t at the
+end (apply_final false, or a refused goal); a Q bandwidth other than 20 Hz is not restored.
 """
 from __future__ import annotations
 
@@ -62,6 +81,7 @@ from typing import Callable, Optional, Protocol
 import numpy as np
 
 from .barrier import Barrier, choose_barrier_parameters, closed_loop_poles
+from .dob_barrier import DobBarrier
 from .esc import (DEFAULT_B, DEFAULT_WINDOW, PAPER_FREQUENCIES, ExtremumSeeker,
                   check_independence, propose_frequencies)
 from .stepsize import StepSizeRule
@@ -232,6 +252,10 @@ def make_config(joints, task='', iterations=65, amplitudes=(0.1,), frequencies=(
         raise TuneError(f'cost_side must be one of {list(COST_SIDES)}, got {cost_side!r}')
     if mode not in MODES:
         raise TuneError(f'mode must be one of {list(MODES)}, got {mode!r}')
+    if mode == 'dob' and sigma0 != 0.0:
+        raise TuneError(f'sigma_0 = {sigma0:g} has no meaning in dob mode: its barrier is the '
+                        'small-gain margin of eq 4.7, not the pole bound of eq 3.13 (leave '
+                        'sigma_0 at 0)')
     if on_unstable not in ON_UNSTABLE:
         raise TuneError(f'on_unstable must be one of {list(ON_UNSTABLE)}, got {on_unstable!r}')
     init = None
@@ -269,6 +293,9 @@ class IterationReport:
     load_performance: float = math.nan
     servo_time: float = 0.0       # wall in servo/run_iteration [s]
     tuner_time: float = 0.0       # wall of the rest of the step [s]
+    step_exponent: int = -1       # n_k of eq 3.16 of the update after it (-1: none tried)
+    step_cuts: tuple = ()         # the tree's check that cut each smaller n ('[2]', '[3]', ..)
+    small_gain: float = math.nan  # dob mode: eq 4.7's margin m of the gains run (largest joint)
 
 
 @dataclass
@@ -358,6 +385,9 @@ class EscTuning:
         self.sigma0 = None
         self.gamma = None
         self._need_signals = False
+        self._pre = None                                 # the pre-setup barrier (cached)
+        self._touched = False                            # start() sent the servo something
+        self.original_cascade: Optional[dict] = None     # the servo's cascade gains (its C)
 
     # -------------------------------------------------------------------- helpers
     @property
@@ -371,10 +401,22 @@ class EscTuning:
     def _gear(self):
         return [m.N for m in self.models]
 
-    def _pre_barrier(self, x) -> Barrier:
-        """A barrier object for the domain checks before sigma_0/gamma are final."""
+    def _pre_barrier(self, x):
+        """A barrier object for the domain checks before sigma_0/gamma are final (dob: the
+        DobBarrier of C = x_1, which does not depend on gamma)."""
+        if self.cfg.mode == 'dob':
+            if self._pre is None:
+                self._pre = self._dob_barrier(1.0)
+            return self._pre
         s0 = self.cfg.sigma0 or 1e-9
         return Barrier(self.models, s0, 1.0, self.dt, self.barrier_points)
+
+    def _dob_barrier(self, gamma) -> DobBarrier:
+        try:
+            return DobBarrier(self.models, self.x1, gamma, self.dt)
+        except ValueError as exc:
+            raise TuneError(f'the DOB framework does not apply with C = the initial gains '
+                            f'{gains_dict(self.cfg.joints, self.x1)}: {exc}') from None
 
     def _set(self, x) -> tuple[bool, str]:
         return self.servo.set_gains(gains_dict(self.cfg.joints, x))
@@ -397,6 +439,7 @@ class EscTuning:
         return data.status, data, self.clock() - t0, data.message
 
     def _configure(self, x):
+        self._touched = True
         if self.cfg.task != TASK_LOADED:
             ok, msg = self.servo.set_trajectory(self.cfg.task)
             if not ok:
@@ -404,6 +447,15 @@ class EscTuning:
         elif self.history:
             raise ServoError('the servo lost its loaded trajectory (restart?) and task '
                              f'{TASK_LOADED!r} cannot be sent again')
+        if self.cfg.mode == 'dob':
+            # C of eq 4.9 is the servo's cascade: x_1 sent in pid mode, then dob (C_t = C)
+            ok, msg = self.servo.set_mode('pid')
+            if not ok:
+                raise TuneError(f'the servo refused mode pid (to set C): {msg}')
+            ok, msg = self._set(self.x1)
+            if not ok:
+                raise TuneError(f'the servo refused C = {gains_dict(self.cfg.joints, self.x1)}'
+                                f' as its cascade gains: {msg}')
         ok, msg = self.servo.set_mode(self.cfg.mode)
         if not ok:
             raise TuneError(f'the servo refused mode {self.cfg.mode!r}: {msg}')
@@ -423,13 +475,44 @@ class EscTuning:
             raise TuneError(f'the servo reports no gains for {missing}')
         self.original = {j: tuple(gains[j]) for j in cfg.joints}
         self.original_mode = mode
-        init = dict(self.original)
+        if mode == 'dob':
+            # get_gains returned C_t; the cascade (the servo's C) is read in pid mode
+            self._touched = True
+            ok, msg = self.servo.set_mode('pid')
+            if not ok:
+                raise TuneError(f'the servo is in dob mode and refused mode pid (needed to read '
+                                f'its C): {msg}')
+            self.original_cascade = {j: tuple(v) for j, v in self.servo.get_gains()[0].items()
+                                     if j in cfg.joints}
+        else:
+            self.original_cascade = dict(self.original)
+        try:
+            self._check_initial()
+        except TuneError:
+            if self._touched:
+                self._restore_original()
+            raise
+
+    def _check_initial(self):
+        cfg = self.cfg
+        init = dict(self.original_cascade if cfg.mode == 'dob' else self.original)
         if cfg.initial_gains:
             init.update(cfg.initial_gains)
         x1 = gains_vector(cfg.joints, init)
         if np.any(x1 <= 0):
             raise TuneError(f'initial gains must be > 0 (a relative perturbation of 0 is 0): '
                             f'{gains_dict(cfg.joints, x1)}')
+        self.x1 = x1
+        if cfg.mode == 'dob':
+            bar = self._pre_barrier(x1)
+            for check in (bar.continuous_ok, bar.sampled_ok):
+                ok, why = check(x1)
+                if not ok:
+                    raise TuneError(f'initial gains outside the DOB barrier region (C_t = C = '
+                                    f'x_1 on the nominal model): {why}')
+            self._need_signals = True
+            self._configure(x1)
+            return
         for j, (tm, g) in enumerate(zip(self.models, x1.reshape(-1, 3))):
             worst = float(np.max(closed_loop_poles(tm, g).real))
             if worst >= -cfg.sigma0 or worst >= 0:
@@ -442,19 +525,26 @@ class EscTuning:
             raise TuneError(f'initial gains fail the sampled stability check on the nominal '
                             f'model: {why}')
         self._need_signals = True          # iteration 1 tells whether the weights agree
-        self.x1 = x1
-        try:
-            self._configure(x1)
-        except TuneError:
-            self._restore_original()
-            raise
+        self._configure(x1)
 
     def _restore_original(self):
+        """The servo's gains and mode as the run found them.  pid runs on a pid servo: the
+        gains.  Otherwise the cascade in pid mode first (a dob run changed it to x_1), then,
+        for a servo that was in dob mode, dob again with its C_t."""
         try:
-            if self.original_mode in MODES and self.original_mode != self.cfg.mode:
+            if self.cfg.mode == 'pid' and self.original_mode == 'pid':
+                if self.original:
+                    self.servo.set_gains(self.original)
+                return
+            if self.original_cascade is not None:
+                self.servo.set_mode('pid')
+                self.servo.set_gains(self.original_cascade)
+            if self.original_mode == 'dob':
+                self.servo.set_mode('dob')
+                if self.original:
+                    self.servo.set_gains(self.original)
+            elif self.original_mode in MODES and self.original_mode != 'pid':
                 self.servo.set_mode(self.original_mode)
-            if self.original:
-                self.servo.set_gains(self.original)
         except ServoError:
             pass
 
@@ -465,6 +555,14 @@ class EscTuning:
         for j in cfg.joints:
             shares.append(performance_cost(data, [j], cfg.cost_side, cfg.w1, cfg.w2,
                                            [self.models[cfg.joints.index(j)].N]))
+        if cfg.mode == 'dob':
+            bar = self._pre_barrier(self.x1)
+            gam = (np.full(len(cfg.joints), cfg.gamma) if cfg.gamma else
+                   bar.choose_gamma(self.x1, np.maximum(shares, 1e-12), cfg.barrier_ratio))
+            self.sigma0, self.gamma = None, np.asarray(gam, dtype=float)
+            self.barrier = self._dob_barrier(self.gamma)
+            self._make_seeker()
+            return
         s0, gam = [], []
         for tm, g, share in zip(self.models, self.x1.reshape(-1, 3), shares):
             s, c = choose_barrier_parameters(
@@ -475,6 +573,10 @@ class EscTuning:
         self.sigma0, self.gamma = np.array(s0), np.array(gam)
         self.barrier = Barrier(self.models, self.sigma0, self.gamma, self.dt,
                                self.barrier_points)
+        self._make_seeker()
+
+    def _make_seeker(self):
+        cfg = self.cfg
         rule = StepSizeRule(self.barrier, n_max=self.n_max,
                             max_relative_step=self.max_relative_step)
         self.seeker = ExtremumSeeker(self.x1, amplitudes=cfg.amplitudes,
@@ -509,6 +611,9 @@ class EscTuning:
         perf = load_perf = math.nan
         b_val = math.nan
         alpha = 0.0
+        exponent, cuts = -1, ()
+        small_gain = (max(bar.margins(x)) if isinstance(bar, DobBarrier) and ok
+                      else math.nan)
         if status == OK and kind != 'initial' and self.seeker is not None:
             p = performance_cost(data, cfg.joints, cfg.cost_side, cfg.w1, cfg.w2, self._gear())
             if p > self.outlier_ratio * self.seeker.J1:
@@ -541,6 +646,8 @@ class EscTuning:
                     alpha = float(rec.step_size or 0.0)
                     if rec.step_exponent is not None:
                         self.refused += int(rec.step_exponent) + (0 if rec.updated else 1)
+                        exponent = int(rec.step_exponent) + (0 if rec.updated else 1)
+                        cuts = tuple(rec.step_cuts)
                 if rec.note:
                     note = rec.note
         else:
@@ -561,7 +668,8 @@ class EscTuning:
                 self.stopped = f'iteration {k} came back {status} (on_unstable stop)'
         rep = IterationReport(k, kind, x, centre, status, perf, b_val,
                               perf + b_val if status == OK else math.nan, alpha, self.refused,
-                              note, load_perf, t_servo)
+                              note, load_perf, t_servo, step_exponent=exponent,
+                              step_cuts=cuts, small_gain=small_gain)
         rep.tuner_time = self.clock() - t_start - t_servo
         self.history.append(rep)
         return rep
