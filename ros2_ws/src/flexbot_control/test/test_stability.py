@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from flexbot_control.cascade import TABLE_3_1_FINAL, TABLE_3_1_INITIAL, identification_gains
-from flexbot_control.stability import TwoMassJoint, check_gains_stable, is_stable
+from flexbot_control.stability import (TwoMassJoint, check_gains_stable, is_stable,
+                                       sampled_loop_matrix, sampled_report)
 from flexbot_description.model import build_model
-from flexbot_description.linearize import TwoMass, two_mass_parameters
+from flexbot_description.linearize import (TwoMass, closed_loop_poles, stability_report,
+                                           two_mass_parameters)
 from flexbot_description.params import load_robot_params
 
 JM, JL, N, KJ, DJ, DM = 0.003, 60.0, 150.0, 1.5e5, 100.0, 0.01
@@ -138,3 +140,110 @@ def test_check_gains_stable_refuses_bad_input(robot):
         check_gains_stable(p, model, g['kp'], g['kv'], g['ki'], q, DT, delay_samples=-1)
     with pytest.raises(ValueError, match='velocity'):
         check_gains_stable(p, model, g['kp'], g['kv'], g['ki'], q, DT, velocity='guess')
+
+
+# ---- the fast sampled check (numpy matrix + caches) against the python-control reference ------
+def _reference_check(p, model, kp, kv, ki, qs, dt, delay_samples=0, velocity='difference'):
+    """check_gains_stable as it was before the numpy path: two_mass_parameters and
+    linearize.stability_report (python-control c2d + feedback) per joint and posture."""
+    reasons = []
+    for j in range(6):
+        checked = []
+        for qq in np.atleast_2d(qs):
+            tm = two_mass_parameters(p, j, qq, model=model)
+            if any(abs(tm.Jl - jl) <= 1e-9 * jl for jl in checked):
+                continue
+            checked.append(tm.Jl)
+            ok, _, reason = stability_report(tm, kp[j], kv[j], ki[j], dt=dt,
+                                             delay_samples=delay_samples, velocity=velocity)
+            if not ok:
+                reasons.append((j, reason))
+                break
+    return not reasons, reasons
+
+
+def test_fast_sampled_report_matches_stability_report_on_random_gains(robot):
+    """Verdict, worst |z| and sentence of sampled_report equal linearize.stability_report's
+    for random gains over four decades, Kp = 0, Ki = 0 and Kp = Ki = 0 included, for both
+    velocity models with and without a torque delay; the poles agree too."""
+    p, model = robot
+    rng = np.random.default_rng(12)
+    verdicts = set()
+    for j in range(6):
+        tm = two_mass_parameters(p, j, p.posture('home'), model=model)
+        base = np.array([TABLE_3_1_INITIAL[k][j] for k in ('kp', 'kv', 'ki')])
+        for trial in range(12):
+            g = base * np.exp(rng.normal(0.0, [1.0, 1.5, 2.0]))
+            if trial % 8 == 0:
+                g[0] = 0.0
+            elif trial % 8 == 1:
+                g[2] = 0.0
+            elif trial % 8 == 2:
+                g[0] = g[2] = 0.0
+            for velocity, delay in (('difference', 0), ('difference', 1), ('measured', 0),
+                                    ('measured', 2)):
+                ref = stability_report(tm, *g, dt=DT, delay_samples=delay, velocity=velocity)
+                fast = sampled_report(tm, *map(float, g), DT, delay, velocity, 1e-9)
+                assert fast[0] == ref[0] and fast[2] == ref[2], (j, g, velocity, delay)
+                assert fast[1] == pytest.approx(ref[1], rel=1e-9)
+                poles = np.sort_complex(np.linalg.eigvals(
+                    sampled_loop_matrix(tm, *g, DT, delay, velocity)))
+                ref_poles = closed_loop_poles(tm, *g, dt=DT, delay_samples=delay,
+                                              velocity=velocity)
+                assert poles.shape == ref_poles.shape
+                assert np.allclose(np.sort(np.abs(poles)), np.sort(np.abs(ref_poles)),
+                                   rtol=1e-8, atol=1e-10)
+                verdicts.add(ref[0])
+    assert verdicts == {True, False}          # both sides of the boundary were exercised
+
+
+@pytest.mark.parametrize('j', [0, 3, 5])
+def test_fast_check_agrees_next_to_the_stability_boundary(robot, j):
+    """The Kv and Ki limits of a joint (the others Table 3.1 initial), found by bisection on
+    the python-control reference to 1e-13: at 1 +- 1e-9 of each limit the numpy path gives the
+    reference's verdict (a tie closer than that is decided by roundoff in either)."""
+    p, model = robot
+    tm = two_mass_parameters(p, j, p.posture('home'), model=model)
+    base = [TABLE_3_1_INITIAL[k][j] for k in ('kp', 'kv', 'ki')]
+
+    def ref_ok(g):
+        return stability_report(tm, *g, dt=DT)[0]
+    for idx in (1, 2):
+        g = list(base)
+        lo = hi = base[idx]
+        assert ref_ok(g)
+        while ref_ok(g):
+            hi *= 2.0
+            g[idx] = hi
+        for _ in range(60):
+            if hi - lo <= 1e-13 * hi:
+                break
+            g[idx] = mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ref_ok(g) else (lo, mid)
+        for f in (1e-3, 1e-6, 1e-9):
+            for side in (-1.0, 1.0):
+                g[idx] = lo * (1.0 + side * f)
+                fast = sampled_report(tm, *map(float, g), DT, 0, 'difference', 1e-9)[0]
+                assert fast == ref_ok(g) == (side < 0), (idx, f, side)
+
+
+def test_fast_check_gains_stable_matches_the_previous_implementation(robot):
+    """check_gains_stable (numpy, cached) against the per-joint python-control loop it
+    replaced, on random six-joint gains at three postures of a task: the same verdict and the
+    same failing joints with the same sentences; a repeated call (cache hits) answers the
+    same."""
+    p, model = robot
+    rng = np.random.default_rng(5)
+    qs = np.array([p.posture(n) for n in ('home', 'identification', 'zero')])
+    base = {k: np.asarray(v, dtype=float) for k, v in TABLE_3_1_INITIAL.items()}
+    seen = set()
+    for trial in range(12):
+        g = {k: base[k] * np.exp(rng.normal(0.0, 2.0, 6)) for k in base}
+        ok, reasons = check_gains_stable(p, model, g['kp'], g['kv'], g['ki'], qs, DT)
+        ref_ok, ref = _reference_check(p, model, g['kp'], g['kv'], g['ki'], qs, DT)
+        assert ok == ref_ok
+        assert [r.split(' ')[0] for r in reasons] == [f'joint_{j + 1}' for j, _ in ref]
+        assert all(r.endswith(why) for r, (_, why) in zip(reasons, ref))
+        assert check_gains_stable(p, model, g['kp'], g['kv'], g['ki'], qs, DT) == (ok, reasons)
+        seen.add(ok)
+    assert seen == {True, False}
