@@ -16,6 +16,8 @@ import subprocess
 import threading
 import time
 
+from flexbot_tuning.stack_runner import StackRunner
+
 _DOMAIN_FIRST, _DOMAIN_LAST = 10, 99
 _domain_counter = [0]
 
@@ -181,51 +183,14 @@ class ProcessGroup:
             raise errors[0]
 
 
-class ComposedStack:
+class ComposedStack(StackRunner):
     """The composed stack (flexbot_control.stack.build_stack) in a context of its own, started
     with ``args`` (e.g. ['--ros-args', '-p', 'sim:mode:=realtime']): the loop nodes spin on an
     EventsExecutor thread as in `ros2 run flexbot_control stack`, the supervisor on its own
     executor; ``call(srv_type, name, request, timeout)`` from a client node. ``nodes[0]`` is
-    the sim, ``supervisor`` the servo supervisor. close() tears everything down."""
+    the sim, ``supervisor`` the servo supervisor. close() tears everything down.
+    (flexbot_tuning.stack_runner.StackRunner, the runner the studies and scripts use.)"""
 
     def __init__(self, domain_id, args=None, coupling='direct', with_recorder=False):
-        import rclpy
-        from flexbot_control.servo_node import spin_supervisor
-        from flexbot_control.stack import build_stack
-        from flexbot_runtime.spinning import make_loop_executor, spin_until_shutdown
-        self._rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=int(domain_id), args=args)
-        self.nodes, self.supervisor = build_stack(self.ctx, with_recorder=with_recorder,
-                                                  coupling=coupling)
-        self.sim = self.nodes[0]
-        executor = make_loop_executor(self.ctx)
-        for n in self.nodes:
-            executor.add_node(n)
-        self._sup_exec, _ = spin_supervisor(self.supervisor, self.ctx)
-        self._spinner = threading.Thread(target=spin_until_shutdown, args=(executor, self.ctx),
-                                         daemon=True)
-        self._spinner.start()
-        self.client = rclpy.create_node('composed_stack_client', context=self.ctx)
-        self._cexec = make_loop_executor(self.ctx)
-        self._cexec.add_node(self.client)
-
-    def call(self, srv_type, name, request, timeout=60.0):
-        cli = self.client.create_client(srv_type, name)
-        if not cli.wait_for_service(timeout_sec=20.0):
-            raise TimeoutError(f'{name} not available within 20 s')
-        future = cli.call_async(request)
-        self._cexec.spin_until_future_complete(future, timeout_sec=timeout)
-        if not future.done():
-            raise TimeoutError(f'no answer from {name} within {timeout:g} s')
-        return future.result()
-
-    def close(self):
-        self._sup_exec.shutdown(timeout_sec=2.0)
-        self.ctx.try_shutdown()
-        self._spinner.join(5.0)
-        for n in self.nodes + [self.supervisor, self.client]:
-            try:
-                n.destroy_node()
-            except Exception:  # noqa: BLE001 - shutting down
-                pass
+        super().__init__(domain_id, args=args, coupling=coupling, with_recorder=with_recorder,
+                         client_name='composed_stack_client')
