@@ -250,14 +250,17 @@ class FlexibleJointRobot:
         self._neg_tau_lim = -p.torque_limit
 
         # One contiguous vector z = [q, theta, theta_in, dq, dtheta, dtheta_in | u |
-        # tanh(v/v_s) (load, rotor) | sin(h theta + phi) | cos(h theta + phi) dtheta] (72).
-        # All forces of eqs. 2.9-2.10 and (D.2) are linear in z, so a single 18x72
+        # tanh(v/v_s) (load, rotor) | sin(h theta + phi) | cos(h theta + phi) dtheta | 1] (73).
+        # All forces of eqs. 2.9-2.10 and (D.2) are linear in z, so a single 18x73
         # matrix-vector product gives them (spring, shaft, dampers, viscous friction, input,
-        # Coulomb, transmission error): the hot path is a handful of ufuncs and one dot.
+        # Coulomb, transmission error); the arguments of the nonlinear parts, v / v_s and
+        # h theta + phi (the constant 1 carries phi), are linear in z too: one 24x73 product.
+        # The hot path is a handful of ufuncs and two dots per force evaluation.
         # theta_in is the reducer input behind a drive-train shaft; on a rigid joint it is a
         # dead coordinate (no force, zero inverse mass) and the reducer acts on theta.
-        self._z = np.zeros(12 * N_J)
+        self._z = np.zeros(12 * N_J + 1)
         z = self._z
+        z[72] = 1.0
         self._x = z[:18]
         self._v = z[18:36]
         self.q = z[0:6]
@@ -270,7 +273,11 @@ class FlexibleJointRobot:
         self._u = z[36:42]                # motor torque of the current force evaluation
         self._tanh = z[42:54]
         self._te2 = z[54:66].reshape(2, N_J)
+        self._te = z[54:66]
         self._te_c = self._te2[1]
+        self._arg = np.zeros(4 * N_J)     # [v / v_s (12) | h theta + phi, h theta + phi + pi/2]
+        self._arg_v = self._arg[:2 * N_J]
+        self._arg_te = self._arg[2 * N_J:]
         self._a = np.zeros(3 * N_J)
         self.ddq = self._a[:N_J]
         self.ddtheta = self._a[N_J:2 * N_J]
@@ -283,11 +290,16 @@ class FlexibleJointRobot:
         self._t12 = np.zeros(3 * N_J)
         self._qc = np.zeros(N_J)
         self._t6 = np.zeros(N_J)
+        self._cmd_new = np.zeros(N_J)
         self._ones = np.ones(N_J)
         self._du = np.zeros(N_J)
-        self.tau_applied = np.zeros(N_J)  # the command of the last step (clipped, masked)
-        self.tau_motor = np.zeros(N_J)    # torque state of the current loop (end of step)
-        self._u_old = np.zeros(N_J)       # the command of the previous sample (delay)
+        # the inputs of the current loop's window means (D.1), contiguous for one product
+        self._drv_y = np.zeros(3 * N_J)
+        self.tau_motor = self._drv_y[:N_J]          # torque state of the current loop (end of step)
+        self._u_old = self._drv_y[N_J:2 * N_J]      # the command of the previous sample (delay)
+        self.tau_applied = self._drv_y[2 * N_J:]    # the command of the last step (clipped, masked)
+        self._h_v = np.zeros(3 * N_J)     # the substep h and h/2 as arrays: a ufunc with a
+        self._hh_v = np.zeros(3 * N_J)    # Python float operand converts it on every call
         self._inv_m_eff = np.zeros(2 * N_J)   # 1/J_r, 1/J_in; 0 on held/dead coordinates
         self._inv_r = self._inv_m_eff[:N_J]
         self.drive = bool(drive)
@@ -324,7 +336,8 @@ class FlexibleJointRobot:
         K, C, masses, g_i = drive_matrices(p, dp, friction=self.friction, damping=self.damping)
         self._shaft = dp.has_shaft.copy()
         self._dp = dp
-        W = np.zeros((3 * N_J, 12 * N_J))
+        W = np.zeros((3 * N_J, 12 * N_J + 1))
+        A = np.zeros((4 * N_J, 12 * N_J + 1))              # arguments of tanh and sin
         W[:, :36] = -np.hstack([K, C])                    # springs, dampers, viscous friction
         W[N_J:2 * N_J, 36:42] = np.eye(N_J)                # + tau_m on the rotor
         self._fric_on = bool(self.friction and np.any(
@@ -333,6 +346,8 @@ class FlexibleJointRobot:
             W[:2 * N_J, 42:54] = -np.diag(np.concatenate([p.load_coulomb, p.motor_coulomb]))
         self._inv_vs = 1.0 / np.concatenate([p.coulomb_velocity,
                                              p.gear_ratio * p.coulomb_velocity])
+        ii12 = np.arange(2 * N_J)
+        A[ii12, 18 + ii12] = self._inv_vs                  # [dq, dtheta] / v_s
         self._te_on = bool(self.transmission_error and np.any(p.te_amplitude > 0))
         if self._te_on:
             # e = k_j q~ + d_j dq~ enters as -e on the load side, +e/N on the reducer's
@@ -345,12 +360,15 @@ class FlexibleJointRobot:
             W[g_i, 54 + ii] = ks / p.gear_ratio
             W[ii, 60 + ii] = -kc
             W[g_i, 60 + ii] = kc / p.gear_ratio
+        ii = np.arange(N_J)
+        for r, phase in ((2 * N_J, p.te_phase), (3 * N_J, p.te_phase + 0.5 * np.pi)):
+            A[r + ii, N_J + ii] = p.te_harmonic                # h theta (the rotor angle)
+            A[r + ii, 72] = phase                              # + phi (sin), + phi + pi/2 (cos)
         self._W = W
+        self._A = A
         self._masses = masses
         self._K_shaft = (K[np.arange(N_J) + N_J, np.arange(N_J) + N_J] * self._shaft)
         self._inv_masses = np.where(masses > 0, 1.0 / np.where(masses > 0, masses, 1.0), 0.0)
-        self._te_h2 = np.vstack([p.te_harmonic, p.te_harmonic])
-        self._te_phi2 = np.vstack([p.te_phase, p.te_phase + 0.5 * np.pi])   # sin and cos
         self._tanh[:] = 0.0
         self._te2[:] = 0.0
         self._drive_dt = -1.0
@@ -371,6 +389,17 @@ class FlexibleJointRobot:
         dp = self._dp
         C = window_means(dp.current_loop_bandwidth_hz, dp.transport_delay, dt, wins)
         self._drv = np.ascontiguousarray(C)            # (S + 2, 3, 6)
+        # the same as one matrix on y = [tau_m(0), u_old, u_new] (18,): means = D y, one
+        # product per sample instead of a broadcast multiply and an axis reduction
+        D = np.zeros(((S + 2) * N_J, 3 * N_J))
+        jj = np.arange(N_J)
+        for n in range(S + 2):
+            for i in range(3):
+                D[n * N_J + jj, i * N_J + jj] = C[n, i]
+        self._drv_D = D
+        self._drv_means = np.zeros((S + 2, N_J))
+        self._drv_flat = self._drv_means.reshape(-1)   # a view: the product's output
+        self._drv_rows = tuple(self._drv_means[n] for n in range(S + 2))
         self._drive_ideal = bool(np.all(dp.transport_delay == 0)
                                  and np.all(~np.isfinite(dp.current_loop_bandwidth_hz)))
         self._drive_dt = dt
@@ -556,14 +585,12 @@ class FlexibleJointRobot:
     def _forces(self):
         """Generalised forces F = [load-side torque for aba; motor-side net torque] at the
         current state and applied torque (hot path: in place, no allocation)."""
+        if self._fric_on or self._te_on:
+            np.dot(self._A, self._z, out=self._arg)   # v / v_s, h theta + phi (+ pi/2)
         if self._fric_on:
-            np.multiply(self._vlm, self._inv_vs, out=self._tanh)
-            np.tanh(self._tanh, out=self._tanh)
+            np.tanh(self._arg_v, out=self._tanh)
         if self._te_on:
-            te = self._te2
-            np.multiply(self._te_h2, self.theta, out=te)
-            np.add(te, self._te_phi2, out=te)
-            np.sin(te, out=te)                    # row 0: sin, row 1: cos
+            np.sin(self._arg_te, out=self._te)    # sin, then cos (= sin(.. + pi/2))
             np.multiply(self._te_c, self.dtheta, out=self._te_c)
         np.dot(self._W, self._z, out=self._F)
 
@@ -592,7 +619,8 @@ class FlexibleJointRobot:
             self.ddq[idx] = np.linalg.solve(_sym(M)[np.ix_(idx, idx)], self._Fl[idx] - h[idx])
 
     def _clamp_limits(self) -> None:
-        """Inelastic hard stops (see module docstring); fast path: two ufuncs and a dot."""
+        """Inelastic hard stops (see module docstring).  :meth:`step` calls it only when its
+        own clamp of q (the same two ufuncs) changed a bit of it."""
         q, qc, t = self.q, self._qc, self._t6
         np.maximum(q, self._lo, out=qc)
         np.minimum(qc, self._hi, out=qc)
@@ -625,15 +653,19 @@ class FlexibleJointRobot:
     def step(self, tau_motor, dt: float) -> None:
         """Advance one servo sample of ``dt`` [s] with motor torques ``tau_motor`` [N m]
         (6 finite values, zero-order hold over the sample; clipped to the torque limits).
-        ValueError (state untouched) for a wrong size, non-finite values or a bad dt."""
+        ValueError (state untouched) for a wrong size, non-finite values or a bad dt.
+
+        Hot path (2 kHz): the force evaluations of :meth:`_evaluate` and the hard-stop test of
+        :meth:`_clamp_limits` are inlined in the substep loop, every buffer is bound to a local
+        once per sample, and the rare cases (a stop reached, a locked joint) leave the loop
+        through the methods; the arithmetic is that of those methods, operation for
+        operation."""
         try:
             tau = np.asarray(tau_motor, dtype=float)
         except (TypeError, ValueError):
             raise ValueError(f'tau_motor must be 6 numbers [N m], got {tau_motor!r}') from None
         if tau.shape != (N_J,):
             raise ValueError(f'tau_motor must have 6 values, got shape {tau.shape}')
-        if not math.isfinite(np.dot(tau, self._ones)) and not np.isfinite(tau).all():
-            raise ValueError(f'tau_motor must be finite, got {tau.tolist()}')
         if dt != self._dt_cached:
             if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
                 raise ValueError(f'dt must be finite and > 0, got {dt!r}')
@@ -644,63 +676,91 @@ class FlexibleJointRobot:
             self._dt_cached = dt
             self._h = h
             self._hh = 0.5 * h
-        h, hh = self._h, self._hh
-        cmd, t6 = self.tau_applied, self._t6
-        # the command of this sample: clipped to the limits, none on braked/locked motors
-        np.maximum(tau, self._neg_tau_lim, out=cmd)
-        np.minimum(cmd, self._tau_lim, out=cmd)
-        np.subtract(cmd, tau, out=t6)
-        if np.dot(t6, t6) != 0.0:
-            self.saturation_count += t6 != 0.0
+            self._h_v.fill(h)
+            self._hh_v.fill(0.5 * h)
+        # the command of this sample: clipped to the limits (into a scratch buffer, so that a
+        # non-finite command leaves the state untouched), none on braked/locked motors.  The
+        # clipped command equals the command bit for bit unless a value was clipped or is
+        # inf; NaN survives the clip, so the sum of the clipped values tests for it.
+        c = self._cmd_new
+        np.maximum(tau, self._neg_tau_lim, out=c)
+        np.minimum(c, self._tau_lim, out=c)
+        if c.tobytes() != tau.tobytes() or not math.isfinite(sum(c.tolist())):
+            if not np.isfinite(tau).all():
+                raise ValueError(f'tau_motor must be finite, got {tau.tolist()}')
+            self.saturation_count += c != tau
+        cmd = self.tau_applied
+        cmd[:] = c
         if self._any_held:
             cmd[self.brakes | self.locked] = 0.0
         u, du = self._u, self._du
-        np.copyto(du, u)                                  # du = torque of the stored ddtheta
-        if self.drive:
+        drive = self.drive
+        if drive:
             # (D.1): the mean torque over each kick window from (tau_m(0), u_old, u_new)
             if dt != self._drive_dt:
                 self._drive_coefficients(dt)
-                self._drv_y = np.zeros((3, N_J))
-                self._drv_buf = np.zeros_like(self._drv)
-                self._drv_means = np.zeros((self.substeps + 2, N_J))
-            y = self._drv_y
-            np.copyto(y[0], self.tau_motor)
-            np.copyto(y[1], self._u_old)
-            np.copyto(y[2], cmd)
-            means = self._drv_means
-            np.multiply(self._drv, y, out=self._drv_buf)
-            np.add.reduce(self._drv_buf, axis=1, out=means)
-            np.copyto(u, means[0])
+            np.dot(self._drv_D, self._drv_y, out=self._drv_flat)
+            rows = self._drv_rows
+            u_new = rows[0]
         else:
-            np.copyto(u, cmd)
+            u_new = cmd
         # the stored rotor acceleration used the previous torque: correct it (linear in u)
-        np.subtract(u, du, out=du)
+        np.subtract(u_new, u, out=du)
+        u[:] = u_new
         np.multiply(du, self._inv_r, out=du)
-        np.add(self.ddtheta, du, out=self.ddtheta)
+        ddtheta = self.ddtheta
+        np.add(ddtheta, du, out=ddtheta)
 
         x, v, a, t = self._x, self._v, self._a, self._t12
-        evaluate, clamp = self._evaluate, self._clamp_limits
-        np.multiply(a, hh, out=t)
-        np.add(v, t, out=v)                               # half kick
+        h_v, hh_v = self._h_v, self._hh_v
+        multiply, add, dot = np.multiply, np.add, np.dot
+        q, qc, lo, hi = self.q, self._qc, self._lo, self._hi
+        z, W, F, Fl, A, arg = self._z, self._W, self._F, self._Fl, self._A, self._arg
+        fric, te_on = self._fric_on, self._te_on
+        nonlin = fric or te_on
+        tanh_in, tanh_out = self._arg_v, self._tanh
+        sin_in, sin_out = self._arg_te, self._te
+        te_c, dtheta = self._te_c, self.dtheta
+        Fm, inv_m, am = self._Fm, self._inv_m_eff, self._am
+        aba, model, data, dq, ddq = pin.aba, self.model, self.data, self.dq, self.ddq
+        locked = self._any_locked
+        multiply(a, hh_v, out=t)
+        add(v, t, out=v)                                  # half kick
         last = self.substeps - 1
-        drive = self.drive
         for k in range(self.substeps):
-            np.multiply(v, h, out=t)
-            np.add(x, t, out=x)                           # drift
-            clamp()
+            multiply(v, h_v, out=t)
+            add(x, t, out=x)                              # drift
+            # hard stops (:meth:`_clamp_limits`): the clamp changes nothing inside the limits
+            np.maximum(q, lo, out=qc)
+            np.minimum(qc, hi, out=qc)
+            if qc.tobytes() != q.tobytes():
+                self._clamp_limits()
             if drive:
-                np.copyto(u, means[k + 1])                # torque over this kick window
-            evaluate()
-            np.multiply(a, h if k < last else hh, out=t)
-            np.add(v, t, out=v)                           # kick (two merged halves) / last half
+                u[:] = rows[k + 1]                        # torque over this kick window
+            # force evaluation (:meth:`_forces`, :meth:`_evaluate`)
+            if nonlin:
+                dot(A, z, out=arg)                        # v / v_s, h theta + phi (+ pi/2)
+                if fric:
+                    np.tanh(tanh_in, out=tanh_out)
+                if te_on:
+                    np.sin(sin_in, out=sin_out)
+                    multiply(te_c, dtheta, out=te_c)
+            dot(W, z, out=F)
+            if locked:
+                self._locked_load_accel()
+            else:
+                ddq[:] = aba(model, data, q, dq, Fl)
+            multiply(Fm, inv_m, out=am)
+            multiply(a, h_v if k < last else hh_v, out=t)
+            add(v, t, out=v)                              # kick (two merged halves) / last half
             if self._any_limit:
                 self._hold_at_stops()
         if drive:
-            np.copyto(self.tau_motor, means[-1])
-            np.copyto(self._u_old, cmd)
+            self.tau_motor[:] = rows[-1]
+            self._u_old[:] = cmd
         else:
-            np.copyto(self.tau_motor, cmd)
-        if self._any_locked:
+            self.tau_motor[:] = cmd
+        if locked:
             self.dq[self.locked] = 0.0
             self.dtheta[self.locked] = 0.0
             self.dtheta_in[self.locked] = 0.0
