@@ -18,7 +18,11 @@ servo's services; tests with anything that runs iterations).  Steps of :func:`sh
    reference theta*_d,m for the servo (its feedforward follows from theta*/N in the servo);
    ``zv`` / ``zvd`` convolve the joint's load reference with the shaper (longer by its length);
    the single-mass model uses the nominal J_l at the task's start posture with the given or
-   identified k_j, d_j;
+   identified k_j, d_j; with ``Goal.deflection`` (default) the modification/direct reference
+   also carries N tau_ext / (d_j s + k_j), tau_ext the nominal rigid-body load torque of the
+   desired motion beyond J_l q'' (gravity, coupling): on the square the load-side error is
+   mostly the gravity sag of J3, tau_g / k_3 ~ 3.4e-3 rad, which eqs 5.7-5.10 (DC gain 1/N)
+   cannot touch;
 4. optionally ILC on the shaped task (``learn_feedforward``), then the shaped run: the "after".
 
 Errors are load-side 2-norms over every sample (numpy.linalg.norm of q_d - q_l, the ground truth),
@@ -140,6 +144,7 @@ class Goal:
     method: str = 'modification'
     learn_feedforward: bool = False
     apply: bool = False
+    deflection: bool = True              # modification/direct: + N tau_ext / (d_j s + k_j)
 
 
 @dataclass
@@ -399,22 +404,36 @@ class Procedure:
         return Identified(JOINT_NAMES[j], res.kj, res.dj, Jl, res.f_d, res.zeta, norms,
                           (first, last), res)
 
-    def shaped_load(self, method, joints, models, q, dq, ddq):
+    def external_torques(self, joints, models, q, dq, ddq):
+        """{j: tau_ext} [N m]: the nominal rigid-body load torque of the desired motion (eq 2.9,
+        ``flexbot_control.feedforward.load_torques``: gravity, Coriolis, the other joints'
+        accelerations, the posture's change of M_jj) minus the single-mass model's own J_l q''
+        (trajectory_modification's module docstring)."""
+        from flexbot_control.feedforward import load_torques
+        tau = load_torques(self.model, q, dq, ddq)
+        return {j: tau[:, j] - models[j].Jl * ddq[:, j] for j in joints}
+
+    def shaped_load(self, method, joints, models, q, dq, ddq, deflection=False):
         """The shaped input: (Load, {j: reference / N}, {j: delta theta_dl}, {j: theta_l,est},
-        added delay [s]).  Limits checked (ShapingError says by how much)."""
+        added delay [s]).  ``deflection`` (modification, direct): the reference also carries
+        N tau_ext / (d_j s + k_j) (:meth:`external_torques`).  Limits checked (ShapingError
+        says by how much)."""
         dt = self.port.dt
         p = self.params
         corr, pred, shown = {}, {}, {}
         if method in ('modification', 'direct'):
             mref = {}
+            text = self.external_torques(joints, models, q, dq, ddq) if deflection else {}
             for j in joints:
                 m = models[j]
                 if method == 'modification':
-                    mod = modify_reference(m, q[:, j], dt, dq[:, j], ddq[:, j])
+                    mod = modify_reference(m, q[:, j], dt, dq[:, j], ddq[:, j],
+                                           load_torque=text.get(j))
                     th, dth, ddth = mod.theta_dm_star, mod.dtheta_dm_star, mod.ddtheta_dm_star
                     corr[j], pred[j] = mod.delta_theta_dl, mod.theta_l_est
                 else:
-                    th = direct_reference(m, q[:, j], dt, dq[:, j], ddq[:, j])
+                    th = direct_reference(m, q[:, j], dt, dq[:, j], ddq[:, j],
+                                          load_torque=text.get(j))
                     dth = np.gradient(th, dt, edge_order=2)
                     ddth = np.gradient(dth, dt, edge_order=2)
                 rep = check_reference_limits(th, dth, m.N, p.position_lower[j],
@@ -500,7 +519,7 @@ class Procedure:
             Jl.append(jl)
             models[j] = SingleMass(jl, k[i], d[i], self.N[j])
         shaped, shown, corr, pred, delay = self.shaped_load(goal.method, joints, models, qd,
-                                                            dqd, ddqd)
+                                                            dqd, ddqd, goal.deflection)
         if goal.learn_feedforward:
             _, after, u, norms = self._learn(shaped, joints, goal.ilc_iterations, 'ilc', qd)
             shaped.feedforward = u

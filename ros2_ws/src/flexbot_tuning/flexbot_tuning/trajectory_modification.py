@@ -41,6 +41,16 @@ Choices (DESIGN.md sec 8 leaves them open):
   the exact discrete inverse, identical to eq 5.10.  The difference between the two methods is
   only that of the inverse used (see the tests for the numbers).
 
+The rest of the robot (an extension of eq 5.8, optional): the single-mass model sees only its
+own inertia J_l.  The load torque the rest of the arm puts on the joint, tau_ext = tau_l -
+J_l q'' (tau_l the rigid-body load torque of the desired motion, eq 2.9: gravity, Coriolis and
+centrifugal terms, the other joints' accelerations through M(q), the posture's change of
+M_jj), enters the torque balance as J_l theta_l'' + d_j theta_l' + k_j theta_l = (d_j / N)
+theta_m' + (k_j / N) theta_m - tau_ext.  Solved for theta_m with theta_l = q, that adds
+N tau_ext / (d_j s + k_j) to the reference (:func:`deflection_reference`): in steady state the
+quasi-static deflection N tau_ext / k_j (the gravity sag tau_g / k_j, which eqs 5.7-5.10 cannot
+touch: G has DC gain 1/N).  Discretised exactly for a torque linear between samples (FOH).
+
 Initial state: the model starts at rest in equilibrium with the first sample (theta_l = theta_m /
 N), so every filter runs on deviations from the first sample.  All arrays are 1-D over time for
 one joint; filtering is ``scipy.signal.lfilter`` (vectorised over time).  No rclpy here.
@@ -55,7 +65,8 @@ from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
 __all__ = ['SingleMass', 'TrajectoryModification', 'LimitReport', 'discrete_model',
            'load_response', 'motor_for_load', 'modify_reference', 'direct_reference',
-           'step_response_closed_form', 'derivatives', 'check_reference_limits']
+           'deflection_reference', 'step_response_closed_form', 'derivatives',
+           'check_reference_limits']
 
 
 def _positive(name, v) -> float:
@@ -247,9 +258,10 @@ class TrajectoryModification:
     load side in load rad):
 
     theta_dm (eq 5.7), theta_l_est (eq 5.8), delta_theta_dl (eq 5.9), delta_theta_dm (eq 5.8
-    solved again), theta_dm_star (eq 5.10) with its velocity and acceleration, and the load-side
-    equivalent q_star = theta_dm_star / N (with dq_star, ddq_star) from which the servo's RNE
-    feedforward follows."""
+    solved again), theta_dm_star (eq 5.10, plus ``deflection`` when a load torque of the rest of
+    the robot was given) with its velocity and acceleration, and the load-side equivalent
+    q_star = theta_dm_star / N (with dq_star, ddq_star) from which the servo's RNE feedforward
+    follows.  ``deflection``: N tau_ext / (d_j s + k_j) [motor rad] (zeros without tau_ext)."""
     dt: float
     theta_dm: np.ndarray
     theta_l_est: np.ndarray
@@ -259,6 +271,7 @@ class TrajectoryModification:
     dtheta_dm_star: np.ndarray
     ddtheta_dm_star: np.ndarray
     N: float
+    deflection: np.ndarray | None = None
 
     @property
     def q_star(self) -> np.ndarray:
@@ -273,14 +286,17 @@ class TrajectoryModification:
         return self.ddtheta_dm_star / self.N
 
 
-def modify_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None) -> TrajectoryModification:
+def modify_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
+                     load_torque=None) -> TrajectoryModification:
     """Eqs 5.7-5.10 for one joint's desired load trajectory ``q_desired`` [rad] (1-D, every dt).
 
     theta_d,m = N q (5.7); theta_l,est = eq 5.8 driven by theta_d,m; delta theta_d,l = q -
     theta_l,est (5.9); delta theta_d,m = eq 5.8 inverted on delta theta_d,l
     (:func:`motor_for_load`); theta*_d,m = theta_d,m + delta theta_d,m (5.10).  ``dq``/``ddq``,
     the reference's exact derivatives when known, make the derivatives of theta* = N dq + (d/dt)
-    delta theta_d,m exact in their main part; the correction's are central differences."""
+    delta theta_d,m exact in their main part; the correction's are central differences.
+    ``load_torque``: tau_ext [N m] per sample, the load torque of the rest of the robot beyond
+    J_l q'' (module docstring); its :func:`deflection_reference` is added to theta*."""
     q = _signal('q_desired', q_desired)
     dt = _dt(dt)
     if dq is not None:
@@ -292,17 +308,34 @@ def modify_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None) -> Traject
     delta_l = q - theta_l_est                                 # eq 5.9
     delta_m = motor_for_load(m, delta_l, dt)                  # eq 5.8 solved again
     star = theta_dm + delta_m                                 # eq 5.10
-    dd_v, dd_a = derivatives(delta_m, dt)
+    defl = np.zeros_like(star)
+    if load_torque is not None:
+        defl = deflection_reference(m, _signal('load_torque', load_torque, q.size), dt)
+        star = star + defl
+    dd_v, dd_a = derivatives(delta_m + defl, dt)
     if dq is not None:
         v = m.N * dq + dd_v
         a = (m.N * ddq if ddq is not None else m.N * np.gradient(dq, dt, edge_order=2)) + dd_a
     else:
         v, a = derivatives(star, dt)
-    return TrajectoryModification(dt, theta_dm, theta_l_est, delta_l, delta_m, star, v, a, m.N)
+    return TrajectoryModification(dt, theta_dm, theta_l_est, delta_l, delta_m, star, v, a, m.N,
+                                  defl)
+
+
+def deflection_reference(m: SingleMass, load_torque, dt) -> np.ndarray:
+    """N tau_ext / (d_j s + k_j) [motor rad]: the motor offset that makes the spring and damper
+    of eq 5.8 carry the load torque ``tau_ext`` [N m] of the rest of the robot (module
+    docstring) while the load stays on its reference; N tau_ext / k_j in steady state.  Exact
+    for a torque linear between samples (FOH), starting in equilibrium with the first
+    sample's torque."""
+    tau = _signal('load_torque', load_torque)
+    b, a = _inverse_ode(m, _dt(dt))
+    out, _ = lfilter(b, a, tau, zi=lfilter_zi(b, a) * tau[0])
+    return out
 
 
 def direct_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
-                     inverse: str = 'continuous') -> np.ndarray:
+                     inverse: str = 'continuous', load_torque=None) -> np.ndarray:
     """The "direct" alternative of sec 5.3: eq 5.8 solved for theta_m with theta_l = theta_d,l.
 
     ``inverse='continuous'`` (default, the text's reading): the first-order ODE
@@ -310,11 +343,14 @@ def direct_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
     derivatives ``dq``, ``ddq`` (required), solved exactly for a right-hand side linear between
     samples (FOH discretisation of 1 / ((d_j/N) s + k_j/N), starting at equilibrium).
     ``inverse='discrete'``: the exact inverse of the ZOH model (:func:`motor_for_load`), which by
-    linearity equals eq 5.10's reference (module docstring)."""
+    linearity equals eq 5.10's reference (module docstring).  ``load_torque``: tau_ext [N m] of
+    the rest of the robot, added to the right-hand side (module docstring)."""
     q = _signal('q_desired', q_desired)
     dt = _dt(dt)
+    tau = None if load_torque is None else _signal('load_torque', load_torque, q.size)
     if inverse == 'discrete':
-        return motor_for_load(m, q, dt)
+        out = motor_for_load(m, q, dt)
+        return out if tau is None else out + deflection_reference(m, tau, dt)
     if inverse != 'continuous':
         raise ValueError(f"inverse must be 'continuous' or 'discrete', got {inverse!r}")
     if dq is None or ddq is None:
@@ -322,6 +358,8 @@ def direct_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
                          'acceleration ddq')
     dq, ddq = _signal('dq', dq, q.size), _signal('ddq', ddq, q.size)
     rhs = m.Jl * ddq + m.dj * dq + m.kj * (q - q[0])
+    if tau is not None:
+        rhs = rhs + tau
     b, a = _inverse_ode(m, dt)
     # start at rest with the first right-hand side (a nonzero J_l q''(0) is then no spurious step)
     out, _ = lfilter(b, a, rhs, zi=lfilter_zi(b, a) * rhs[0])

@@ -176,3 +176,30 @@ def test_windows_split_at_each_start_of_a_move():
     dq[50:60, 2] = 1.0
     assert task_windows(dq, [0, 2], 1.0) == [(0, 50), (50, 100)]
     assert task_windows(dq, [1], 1.0) == [(0, 100)]
+
+
+def test_deflection_puts_the_motor_ahead_by_the_nominal_load_torque_over_k():
+    # J2 and J3 at rest at the square's start, then a move of J3: the modified reference holds
+    # the nominal gravity sag tau_g / k_j (+ the coupling torque of the move), nothing without
+    import pinocchio as pin
+    from flexbot_control.tasks import DEFAULT_SQUARE_START
+    from flexbot_tuning.shaping import Procedure
+    from flexbot_tuning.trajectory_modification import SingleMass
+    tr = step_task('joint_3', DEFAULT_SQUARE_START, DT, position_lower=PARAMS.position_lower,
+                   position_upper=PARAMS.position_upper, velocity_limit=PARAMS.velocity_limit)
+    proc = Procedure(LinearPort(), PARAMS, MODEL)
+    N = np.asarray(PARAMS.gear_ratio)
+    k = {1: 5.4e5, 2: 3.3e4}
+    models = {j: SingleMass(proc.jl(j, tr.q[0]), k[j], 200.0, N[j]) for j in k}
+    with_d, *_ = proc.shaped_load('modification', [1, 2], models, tr.q, tr.dq, tr.ddq, True)
+    plain, *_ = proc.shaped_load('modification', [1, 2], models, tr.q, tr.dq, tr.ddq, False)
+    g0 = pin.computeGeneralizedGravity(MODEL, MODEL.createData(), tr.q[0])
+    for j in k:
+        offset = (with_d.motor_reference[j][0] - plain.motor_reference[j][0]) / N[j]
+        assert offset[0] == pytest.approx(g0[j] / k[j], rel=1e-6)         # at rest: tau_g / k
+        assert abs(g0[j] / k[j]) > 1e-4
+        gl = pin.computeGeneralizedGravity(MODEL, MODEL.createData(), tr.q[-1])
+        assert offset[-1] == pytest.approx(gl[j] / k[j], rel=1e-3)
+    # the ZV/ZVD baselines are the shapers alone
+    zv, *_ = proc.shaped_load('zv', [2], {2: models[2]}, tr.q, tr.dq, tr.ddq, True)
+    assert not zv.motor_reference

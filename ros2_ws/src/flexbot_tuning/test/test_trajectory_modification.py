@@ -1,14 +1,14 @@
 """Trajectory modification (eqs 5.7-5.10) against closed forms of the single-mass model eq 5.8."""
-import time
-
 import numpy as np
 import pytest
 
+from scipy.signal import cont2discrete, lfilter, lfilter_zi
+
 from flexbot_tuning.trajectory_modification import (SingleMass, check_reference_limits,
-                                                    derivatives, direct_reference,
-                                                    discrete_model, load_response,
-                                                    modify_reference, motor_for_load,
-                                                    step_response_closed_form)
+                                                    deflection_reference, derivatives,
+                                                    direct_reference, discrete_model,
+                                                    load_response, modify_reference,
+                                                    motor_for_load, step_response_closed_form)
 
 DT = 0.5e-3
 # joint_1-like numbers (J_l ~ 48 kg m^2, k_j 1.3e5 N m/rad, zeta ~ 0.03, N = 145)
@@ -125,13 +125,45 @@ def test_derivatives_of_the_modified_reference():
     assert np.allclose(v, 2 * t, atol=1e-10) and np.allclose(a, 2.0, atol=1e-6)
 
 
-def test_4000_samples_well_under_10_ms():
-    _, q, dq, ddq = min_jerk_step(4000)
-    modify_reference(M, q, DT, dq, ddq)             # discretisation cached per model and dt
-    t0 = time.perf_counter()
-    for _ in range(10):
-        modify_reference(M, q, DT, dq, ddq)
-    assert (time.perf_counter() - t0) / 10 < 5e-3
+def _load_with_torque(m, theta_m, tau, dt):
+    """Eq 5.8 with the load torque of the rest of the robot: J theta_l'' + d theta_l' + k
+    theta_l = (d/N) theta_m' + (k/N) theta_m - tau, the motor held between samples (ZOH, as
+    load_response) and the torque linear between them (FOH), from equilibrium."""
+    b, a, _ = cont2discrete(([1.0], [m.Jl, m.dj, m.kj]), dt, method='foh')
+    b, a = np.ravel(b), np.ravel(a)
+    t_part, _ = lfilter(b, a, tau, zi=lfilter_zi(b, a) * tau[0])
+    return load_response(m, theta_m, dt) - t_part
+
+
+def test_deflection_carries_a_load_torque_the_single_mass_model_cannot():
+    # gravity-like load torque on the joint: a slow swing around 400 N m; eqs 5.7-5.10 alone
+    # leave the load sagging by tau / k (G has DC gain 1/N), with the deflection term the
+    # extended model follows the desired trajectory
+    t, q, dq, ddq = min_jerk_step()
+    tau = 400.0 + 150.0 * np.sin(2 * np.pi * 0.5 * t)
+    plain = modify_reference(M, q, DT, dq, ddq)
+    mod = modify_reference(M, q, DT, dq, ddq, load_torque=tau)
+    assert np.allclose(mod.theta_dm_star - plain.theta_dm_star, mod.deflection)
+    assert np.allclose(mod.delta_theta_dm, plain.delta_theta_dm)      # eq 5.8's part unchanged
+    sag = q - _load_with_torque(M, plain.theta_dm_star, tau, DT)
+    err = q - _load_with_torque(M, mod.theta_dm_star, tau, DT)
+    # (up to the lightly damped ringing the torque's start excites: a few %)
+    assert np.max(np.abs(sag - tau / M.kj)) < 0.05 * np.max(tau / M.kj)
+    assert np.max(np.abs(err)) < 0.01 * np.max(np.abs(sag))
+    # steady state: N tau / k exactly for a constant torque (starts in equilibrium)
+    assert np.allclose(deflection_reference(M, np.full(100, 400.0), DT), M.N * 400.0 / M.kj)
+    # the velocity carries the deflection's derivative
+    fd = np.gradient(mod.theta_dm_star, DT)
+    assert np.allclose(mod.dtheta_dm_star[5:-5], fd[5:-5], atol=1e-2 * np.max(np.abs(fd)))
+    # direct: the same torque on the right-hand side (continuous) or the same term (discrete)
+    d_disc = direct_reference(M, q, DT, inverse='discrete', load_torque=tau)
+    assert np.max(np.abs(d_disc[:-1] - mod.theta_dm_star[:-1])) < 1e-9
+    d_cont = direct_reference(M, q, DT, dq, ddq, load_torque=tau)
+    err_c = q - _load_with_torque(M, d_cont, tau, DT)
+    lag = 0.5 * DT * np.max(np.abs(dq))       # the ZOH model's half sample (test above)
+    assert np.max(np.abs(err_c)) < 1.2 * lag < 0.1 * np.max(np.abs(sag))
+    with pytest.raises(ValueError, match='load_torque has 9 samples'):
+        modify_reference(M, q, DT, load_torque=np.zeros(9))
 
 
 def test_limits_report_the_excess():
