@@ -238,10 +238,15 @@ class ServoSupervisor(Node):
         dp('check_stability', True, _desc('refuse gains the two-mass model says are unstable '
                                           '(set_gains force=true overrides)'))
         dp('status_rate', 5.0, _desc('rate of /flexbot/servo/status [Hz]', read_only=True))
-        dp('settle_samples', 1000, _desc('samples between the sim\'s reset and the start of '
-                                         'the iteration, at rest under the start\'s '
-                                         'feedforward; a reset reply slower than this resets '
-                                         'again (up to 5 times) so that iterations repeat'))
+        # 400 (0.2 s): in the composed stack the reply lands <= 133 samples after the reset
+        # at load 4-5 (measured); the robot holds on feedforward alone meanwhile and drifts
+        # where the nominal gravity is not the truth's (arc:joint_1 at Table 3.1's gains: the
+        # six-joint cost 318.5 with 1000 samples, 303.2 with 400), and 600 samples fewer are
+        # ~70 ms less per iteration
+        dp('settle_samples', 400, _desc('samples between the sim\'s reset and the start of '
+                                        'the iteration, at rest under the start\'s '
+                                        'feedforward; a reset reply slower than this resets '
+                                        'again (up to 5 times) so that iterations repeat'))
         dp('reset_timeout', 10.0, _desc('how long to wait for the sim/reset reply [s]'))
         self.group = ReentrantCallbackGroup()
         g = self.group
@@ -468,7 +473,7 @@ class ServoSupervisor(Node):
         def streaming():      # fresh samples arriving now, not the last ones of a dead robot
             return loop.samples >= n0 + 20 and time.monotonic() - loop.last_sample_wall < 0.2
         while not streaming() and time.monotonic() < deadline:
-            time.sleep(0.02)
+            time.sleep(0.001)      # 20 samples take ~3 ms in lockstep: do not sleep 20 ms
         if not streaming():
             response.success = False
             response.message = ('no encoder samples from the robot in the last 10 s (is the sim '
@@ -576,8 +581,12 @@ class ServoSupervisor(Node):
         while (self.loop.receiving_ground_truth() and not core.load_complete()
                and time.monotonic() < deadline):
             time.sleep(0.002)
+        # the signals (9 arrays of samples x 6, 2 MB for the 2.5 s arc) only when the request
+        # wants them or someone listens on iteration_signals (the recorder): an ESC run with
+        # no record would otherwise copy and serialise them every iteration for nobody
+        want_signals = bool(request.return_signals) or self.p_signals.get_subscription_count() > 0
         with self.loop.lock:
-            res = core.result(include_signals=True)
+            res = core.result(include_signals=want_signals)
         if res['status'] in ('unstable', 'limit'):
             self._call(self.c_brakes, SetBool.Request(data=True), 1.0)
         msg = IterationResult()
