@@ -42,6 +42,11 @@ class IdStack:
                 Parameter('record_dir', value=str(tmp_path / 'rec')),
                 Parameter('block_duration', value=5.0)])
             self.client_node = rclpy.create_node('id_test_client', context=self.graph.context)
+            from flexbot_msgs.msg import SimStatus
+            self.sim_status = []            # (monotonic time, SimStatus) as they arrive
+            self.client_node.create_subscription(
+                SimStatus, '/flexbot/sim/status',
+                lambda m: self.sim_status.append((time.monotonic(), m)), 10)
             self.exec = MultiThreadedExecutor(num_threads=4, context=self.graph.context)
             self.exec.add_node(self.ident)
             self.exec.add_node(self.client_node)
@@ -179,19 +184,35 @@ def test_cancel_stops_after_the_current_block(idstack):
     assert idstack.gains() == before
 
 
-@pytest.mark.xfail(reason='open: since the planner caps the sweep torque to a 0.05 rad '
-                   'free-inertia excursion, this goal no longer reaches the servo\'s limit or '
-                   '0.2 rad abort (it ends in a clear estimation error instead); a goal '
-                   'that does is still to be found', strict=False)
 def test_limit_aborts_with_brakes_and_node_stays_up(idstack):
-    # J1 (Kp = Kv = 0 in Table 2.1) swept at 1-2 Hz next to its limit (the planner caps the
-    # torque to a 0.05 rad excursion of the free inertia: enough to cross the limit)
-    q = [2.966, 0.6, 0.6, 0.0, -1.5708, 0.0]     # 1 mrad inside the limit
-    r, status, fb = idstack.send(joint='joint_1', method='sweep', amplitude=30.0,
-                                 f_start=1.0, f_end=2.0, duration=5.0, posture_positions=q)
+    """An experiment that drives J1 past the servo's 0.2 rad load-side error limit: a 1.5 Hz
+    tone of 4 N m starts in sine phase and J1 (Kp = Kv = 0 in Table 2.1) drifts (predicted
+    about 0.5 rad on the nominal model); the identifier's tone cap, which would lower the
+    torque to 1 N m, is widened for this test through its tone_excursion parameter.  The servo
+    ends the iteration 'unstable' with the brakes on (read back from the simulator's status,
+    not from the identifier's message); the identifier reports it, restores the gains and
+    serves the next goal, whose reset releases the brakes."""
+    from rclpy.parameter import Parameter
+    before = idstack.gains()
+    idstack.ident.set_parameters([Parameter('tone_excursion', value=5.0)])
+    try:
+        r, status, fb = idstack.send(joint='joint_1', method='sine_by_sine', amplitude=4.0,
+                                     frequencies=[1.5], dwell=6.0, settle=0.5)
+    finally:
+        idstack.ident.set_parameters([Parameter('tone_excursion', value=0.1)])
     assert not r.success
-    assert 'limit' in r.message or 'unstable' in r.message, r.message
-    assert 'braked' in r.message
-    # the node still serves
+    assert 'unstable' in r.message and 'exceeds 0.2 rad' in r.message, r.message
+    t_result = time.monotonic()
+    end = t_result + 10.0
+    while not [m for t, m in idstack.sim_status if t > t_result] and time.monotonic() < end:
+        time.sleep(0.05)
+    after = [m for t, m in idstack.sim_status if t > t_result]
+    assert after, 'no /flexbot/sim/status after the result'
+    assert all(after[-1].brakes), after[-1].brakes
+    assert idstack.gains() == before
     r, _, _ = idstack.send(joint='joint_9')
     assert not r.success and 'unknown joint' in r.message
+    # with the cap the same goal runs through (1 N m instead of 4)
+    r, _, fb = idstack.send(joint='joint_1', method='sine_by_sine', amplitude=4.0,
+                            frequencies=[1.5], dwell=6.0, settle=0.5)
+    assert [f.status for f in fb] == ['ok'], r.message

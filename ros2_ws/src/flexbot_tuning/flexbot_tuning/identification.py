@@ -8,18 +8,35 @@ records to :func:`identify`.  Offline (identification_bag.py) the records come f
 instead; the same :func:`identify` then gives the same result, because it reads only what a
 record holds: the injected torque, the encoders, the gains the servo reported and the time base.
 
-**Postures** (the role of Fig 2.8, which the text does not show): every joint is identified at
-the parameter file's 'identification' posture [0, 0.6, 0.6, 0, -pi/2, 0] (upper arm 0.6 rad
-forward, forearm level, tool pointing down).  Diagonal of the nominal mass matrix there, with
-the 2 kg payload [kg m^2]: J1 48.8 (home 17.1, arm stretched to q2 = 1.0, q3 = 0.3: 72.0),
-J2 63.6 (home 54.5, the largest reachable about 66), J3 9.2 (10.2 with the wrist straight),
-J4 0.177 (the largest: J5 = -90 deg puts the wrist and payload off the J4 axis; 0.109 at zero),
-J5 0.0905 and J6 0.0068 (constant).  So each joint sees a large load inertia of a working
-posture (J1 2.8x its home value, like a robot reaching over a table), J2 and J3 carry gravity
-(the reducers are preloaded, as in operation: no backlash crossing), and the tool pointing down
-leaves J5 and J6 without a gravity torque.  J1 is not taken at full reach because J2's gravity
-torque would grow from 419 to 573 N m for 48 % more J1 inertia.  A goal may name another
-posture (parameter-file name or six angles); the servo then holds that one
+**Postures** (the role of Fig 2.8, "robot postures for system identification", one per joint;
+the text does not show them): J1 and J4-J6 are identified at the parameter file's
+'identification' posture [0, 0.6, 0.6, 0, -pi/2, 0] (upper arm 0.6 rad forward, forearm level,
+tool pointing down), J2 and J3 at the same posture with the forearm folded down, q3 =
+DECOUPLED_Q3 = -1.6 rad (:func:`default_posture`).  Diagonal of the nominal mass matrix at the
+'identification' posture, with the 2 kg payload [kg m^2]: J1 48.8 (home 17.1, arm stretched to
+q2 = 1.0, q3 = 0.3: 72.0), J2 63.6 (home 54.5, the largest reachable about 66), J3 9.2 (10.2
+with the wrist straight), J4 0.177 (the largest: J5 = -90 deg puts the wrist and payload off
+the J4 axis; 0.109 at zero), J5 0.0905 and J6 0.0068 (constant).  So J1 sees a large load
+inertia of a working posture (2.8x its home value, like a robot reaching over a table), J2 and
+J3 carry gravity (the reducers are preloaded, as in operation: no backlash crossing), and the
+tool pointing down leaves J5 and J6 without a gravity torque.  J1 is not taken at full reach
+because J2's gravity torque would grow from 419 to 573 N m for 48 % more J1 inertia.
+
+Why J2 and J3 need their own posture: eq 2.7 is a one-joint model, and it holds only where the
+joint's load is not coupled to another flexible joint.  At the 'identification' posture the
+nominal mass matrix has M23 = -17.3 kg m^2 against M22 = 63.6 and M33 = 9.2, a coupling
+M23 / sqrt(M22 M33) = 0.72: J2's load then moves J3's load through J3's own spring, the J2 record
+shows J3's 9.5-11 Hz mode and the eq 2.7 fit locks onto it (measured on the stack: J2
+antiresonance / resonance -32 / -40 %, k_2 -73 %; J3 -4 / -6 %, k_3 -23 %, both against the
+truth's eq 2.7 at that posture; a linear model of the coupled plant with the other joints held
+by their Table 2.1 loops gives the same -32 / -39 / -69 % and -4 / -6 / -21 %, so the coupling
+is the cause, not the estimator).  M23 depends on q3 alone and vanishes at q3 = -1.595 rad in
+the nominal model (coupling 0.02 at -1.6 rad; the off-diagonal terms to J1 stay below 0.03);
+there the same linear model puts the eq 2.7 fits of J2 and J3 within 0.7 % of the truth's eq
+2.7 values.  The price: J2's load inertia is 28.9 instead of 63.6 kg m^2 (its modes move from
+14.7 / 19.7 Hz to about 20 / 23 Hz, still below the wrist's), and J2's gravity torque drops
+from 417 to 272 N m (J3: 31 N m, still one-signed).  A goal may name another posture
+(parameter-file name or six angles); the servo then holds that one
 (flexbot_msgs/Excitation.posture).
 
 **Sweep in blocks**: the dissertation's sweep is one 1-100 Hz chirp over 180 s.  Here it runs as
@@ -35,6 +52,17 @@ signals of one block (about 10 MB) instead of 160 MB in one service response.  E
 is the H1 estimate of its own record (flexbot_tuning.frf.h1_frf) kept inside the block's
 full-amplitude band, which is read back from the record's excitation (the envelope and
 instantaneous frequency of its analytic signal), so a recorded run gives the same bands.
+
+**Sine by sine, torque per frequency**: one servo iteration per tone; each tone starts in
+sine phase (flexbot_control.excitation.sine_by_sine), so a joint without position feedback (J1
+and J4-J6 in Table 2.1) gets a mean velocity A / (J w) at the start that it integrates into a
+drift (J1 at 2 Hz with 4 N m: past the servo's 0.2 rad abort).  :func:`tone_excursion` predicts
+the load-side excursion of a tone from the nominal model (the free inertia J, its viscous
+damping with the servo's velocity gain, and the Coulomb friction as its describing function on
+the tone: the averaged equation J dv/dt = -D v - F_c (2/pi) asin(v / v0), v0 = A / (J w)), and
+:func:`plan_blocks` lowers each tone's amplitude (Excitation.amplitudes) until the prediction is
+within ``tone_excursion`` (default 0.1 rad, half the abort).  The nominal friction is below the
+truth's, so the prediction errs on the large side.
 
 **Closed loop -> open loop** (eqs 2.13-2.20): G_cl = u_ref -> encoder velocity (the
 backward-difference velocity the servo uses), C(z) the sampled cascade with the gains the
@@ -66,7 +94,8 @@ from flexbot_tuning import closed_loop, fitting, frf, step_id
 __all__ = ['JOINT_NAMES', 'METHODS', 'DEFAULT_AMPLITUDE', 'STEP_AMPLITUDE', 'Spec', 'Block',
            'Record', 'FrfEstimate', 'Result', 'make_spec', 'plan_blocks', 'default_frequencies',
            'estimate_frf', 'fit_response', 'analyse_step', 'identify', 'step_points',
-           'imu_direction', 'check_record']
+           'imu_direction', 'check_record', 'default_posture', 'tone_excursion',
+           'tone_amplitude', 'DECOUPLED_Q3']
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
 METHODS = ('sweep', 'sine_by_sine', 'step')
@@ -85,6 +114,8 @@ DEFAULT_FADE = 0.5                 # s of raised-cosine fade at each end of a bl
 DEFAULT_MARGIN = 1.0               # s of full amplitude at each end of a block not analysed
 DEFAULT_RESOLUTION = 0.2           # Hz, Welch bins of the sweep's H1 estimate (5 s segments)
 MIN_COHERENCE = 0.8
+DECOUPLED_Q3 = -1.6                # rad: J2/J3 identification posture (module docstring)
+TONE_EXCURSION = 0.1               # rad, load side: predicted excursion bound of a tone
 TWO_MASS_BAND = (2.0, 30.0)
 INERTIA_BAND = (1.0, 8.0)
 
@@ -92,6 +123,17 @@ INERTIA_BAND = (1.0, 8.0)
 def default_frequencies(f_start=1.5, f_end=40.0, count=24):
     """The default sine-by-sine frequencies [Hz]: ``count`` points spaced logarithmically."""
     return [float(f'{f:.3g}') for f in np.geomspace(f_start, f_end, count)]
+
+
+def default_posture(params, j):
+    """The identification posture of joint index ``j`` (module docstring, Postures): the
+    parameter file's 'identification' posture, for J2 and J3 with q3 = DECOUPLED_Q3 (where the
+    nominal J2-J3 inertia coupling vanishes).  Returns (q (6,), name)."""
+    q = np.asarray(params.posture('identification'), dtype=float).copy()
+    if j in (1, 2):
+        q[2] = DECOUPLED_Q3
+        return q, f'identification, q3 = {DECOUPLED_Q3:g} (J2-J3 decoupled)'
+    return q, 'identification'
 
 
 # ----------------------------------------------------------------------------------- the goal
@@ -112,6 +154,7 @@ class Spec:
     posture_name: str
     block_duration: float = DEFAULT_BLOCK
     fade: float = DEFAULT_FADE
+    upper: float | None = None          # the joint's upper position limit [rad] (the step)
 
     @property
     def j(self) -> int:
@@ -196,15 +239,14 @@ def make_spec(goal: dict, params, dt: float, block_duration: float = DEFAULT_BLO
             raise ValueError(f'posture_positions must be 6 finite angles [rad], got {pos}')
         name = 'explicit'
     else:
-        name = 'identification'
-        q = params.posture(name)
+        q, name = default_posture(params, j)
     lo, hi = np.asarray(params.position_lower), np.asarray(params.position_upper)
     if np.any(q < lo) or np.any(q > hi):
         raise ValueError(f'posture {np.round(q, 4).tolist()} is outside the joint limits')
     if method == 'step' and not (lo[j] <= q[j] + amp <= hi[j] or lo[j] <= q[j] - amp <= hi[j]):
         raise ValueError(f'a {amp:g} rad step of {joint} from {q[j]:g} rad leaves its limits')
     return Spec(joint, method, amp, f0, f1, duration, freqs, dwell, settle, q, name,
-                float(block_duration), float(fade))
+                float(block_duration), float(fade), float(hi[j]))
 
 
 # --------------------------------------------------------------------------------- the blocks
@@ -221,28 +263,90 @@ class Block:
     duration: float
 
 
+def tone_duration(f, dwell, settle, min_periods=10):
+    """Length [s] of one sine-by-sine tone as the servo builds it
+    (flexbot_control.excitation.sine_by_sine): ceil(settle f) + max(min_periods, ceil(dwell f))
+    whole periods."""
+    return (math.ceil(settle * f - 1e-9) + max(min_periods, math.ceil(dwell * f - 1e-9))) / f
+
+
+def tone_excursion(amplitude, f, duration, inertia, N, damping=0.0, friction=0.0, steps=400):
+    """Predicted largest load-side excursion [rad] of a tone u = A sin(w t) switched on at
+    t = 0 (sine phase) on a free inertia (module docstring, Sine by sine): the oscillation
+    A / (J w^2) plus the drift of the mean velocity v(t), which starts at v0 = A / (J w) and
+    decays by J dv/dt = -D v - F_c (2/pi) asin(v / v0) (the period average of the Coulomb
+    friction F_c sign(v_mean - v0 cos w t)); RK4 over ``duration`` s.  Motor side: ``inertia``
+    J = J_m + J_l / N^2 [kg m^2], ``damping`` D [N m s/rad], ``friction`` F_c [N m];
+    ``amplitude`` A [N m] a scalar or an array (vectorised); divided by N for the load side."""
+    A = np.asarray(amplitude, dtype=float)
+    w = 2 * math.pi * float(f)
+    J = float(inertia)
+    if not (J > 0 and N > 0 and w > 0 and duration >= 0 and damping >= 0 and friction >= 0):
+        raise ValueError('tone_excursion needs inertia, N, f > 0 and duration, damping, '
+                         'friction >= 0')
+    v0 = A / (J * w)
+    safe = np.where(v0 > 0, v0, 1.0)
+
+    def acc(v):
+        return (-damping * v - friction * (2 / math.pi) * np.arcsin(np.clip(v / safe, -1, 1))) \
+            / J
+    v, x = v0.copy(), np.zeros_like(v0)
+    h = duration / steps
+    for _ in range(steps):
+        k1 = acc(v)
+        k2 = acc(v + 0.5 * h * k1)
+        k3 = acc(v + 0.5 * h * k2)
+        k4 = acc(v + h * k3)
+        x = x + h * (v + h * (k1 + k2 + k3) / 6)
+        v = np.maximum(v + h * (k1 + 2 * k2 + 2 * k3 + k4) / 6, 0.0)
+    return (x + A / (J * w ** 2)) / N
+
+
+def tone_amplitude(amplitude, f, duration, inertia, N, damping=0.0, friction=0.0,
+                   bound=TONE_EXCURSION):
+    """The largest amplitude <= ``amplitude`` [N m] whose :func:`tone_excursion` stays within
+    ``bound`` [rad] (bisection; the excursion grows with the amplitude)."""
+    def exc(a):
+        return float(tone_excursion(a, f, duration, inertia, N, damping, friction))
+    if exc(amplitude) <= bound:
+        return float(amplitude)
+    lo, hi = 0.0, float(amplitude)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if exc(mid) <= bound else (lo, mid)
+    return lo
+
+
 def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | None = None,
-                max_excursion: float = 0.05) -> list:
+                max_excursion: float = 0.05, damping: float = 0.0, friction: float = 0.0,
+                tone_bound: float = TONE_EXCURSION) -> list:
     """The servo iterations of the experiment (module docstring: sweep in blocks; sine by sine:
     one iteration per frequency; step: one iteration).  A sweep block's fade lasts at least 3
     periods of its lowest frequency (a sine switched on abruptly leaves a velocity offset
     A / (J w) that a joint without position feedback, J1 in Table 2.1, integrates into a
     drift); with ``inertia`` (J_m + J_l/N^2 of the nominal model) and ``N`` a block's amplitude
     is limited so that the free inertia's excursion A / (J w^2) at its lowest frequency stays
-    below ``max_excursion`` rad on the load side."""
+    below ``max_excursion`` rad on the load side, and a tone's amplitude so that its
+    :func:`tone_excursion` (with the motor-side ``damping`` and Coulomb ``friction`` of the
+    nominal model) stays below ``tone_bound`` rad."""
     q = [float(x) for x in spec.posture]
     base = {'joint': spec.joint, 'amplitude': spec.amplitude, 'posture': q}
     if spec.method == 'step':
-        t, pos = step_points(spec.posture, spec.j, spec.amplitude, spec.settle)
+        t, pos = step_points(spec.posture, spec.j, spec.amplitude, spec.settle,
+                             upper=spec.upper)
         return [Block(1, 1, None, {'time': t, 'positions': pos}, 0.0, float(t[-1]))]
     if spec.method == 'sine_by_sine':
         out = []
         n = len(spec.frequencies)
         for i, f in enumerate(spec.frequencies):
+            amp = spec.amplitude
+            if inertia is not None and N is not None:
+                amp = tone_amplitude(amp, f, tone_duration(f, spec.dwell, spec.settle),
+                                     inertia, N, damping, friction, tone_bound)
             ex = dict(base, type='sine_by_sine', frequencies=[f], dwell=spec.dwell,
-                      settle=spec.settle)
-            periods = max(10, math.ceil(spec.dwell * f - 1e-9)) + math.ceil(spec.settle * f)
-            out.append(Block(i + 1, n, ex, None, f, periods / f + 0.5))
+                      settle=spec.settle, amplitude=float(amp), amplitudes=[float(amp)])
+            out.append(Block(i + 1, n, ex, None, f,
+                             tone_duration(f, spec.dwell, spec.settle) + 0.5))
         return out
     # sweep: logarithmic, in blocks at the rate of the whole sweep
     rate = math.log(spec.f_end / spec.f_start) / spec.duration      # ln(f) per second
@@ -264,14 +368,15 @@ def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | 
     return out
 
 
-def step_points(q0, j, amplitude, settle=DEFAULT_SETTLE, rise=0.3, hold=1.0):
+def step_points(q0, j, amplitude, settle=DEFAULT_SETTLE, rise=0.3, hold=1.0, upper=None):
     """The step of sec 5.4 as JointTrajectory points (time [s], positions (K, 6) [rad]) with
     zero velocity and acceleration at every point (the servo's quintic Hermite: a minimum-jerk
     move between them): 0.2 rad on joint j in ``rise`` s, hold ``hold`` s, back, and ``settle`` s
-    at rest.  The direction keeps the joint inside its limits (the caller checked one does)."""
+    at rest.  Positive, unless that would pass ``upper`` (the joint's upper limit [rad]): then
+    negative (make_spec checked that one direction stays inside)."""
     q0 = np.asarray(q0, dtype=float)
     d = np.zeros(6)
-    d[j] = amplitude
+    d[j] = amplitude if upper is None or q0[j] + amplitude <= upper else -amplitude
     t = np.array([0.0, rise, rise + hold, 2 * rise + hold, 2 * rise + hold + max(settle, 0.5)])
     pos = np.array([q0, q0 + d, q0 + d, q0, q0])
     return t, pos

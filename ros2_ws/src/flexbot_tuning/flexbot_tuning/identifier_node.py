@@ -33,6 +33,7 @@ from rclpy.node import Node
 from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from flexbot_control.cascade import identification_gains
 from flexbot_description.linearize import two_mass_parameters
 from flexbot_description.model import build_model
 from flexbot_description.params import load_robot_params
@@ -87,6 +88,9 @@ class IdentifierNode(Node):
         dp('rate', 2000.0, _desc('servo sample rate [Hz] (validation of the band)'))
         dp('block_duration', idf.DEFAULT_BLOCK, _desc('seconds of sweep per servo iteration'))
         dp('fade', idf.DEFAULT_FADE, _desc('raised-cosine fade at each end of a sweep block [s]'))
+        dp('tone_excursion', idf.TONE_EXCURSION,
+           _desc('bound [rad, load side] of the predicted excursion of a sine-by-sine tone; '
+                 'each tone\'s torque is lowered to meet it (identification.tone_excursion)'))
         dp('resolution', idf.DEFAULT_RESOLUTION, _desc('bin width of the sweep H1 [Hz]'))
         dp('min_coherence', idf.MIN_COHERENCE, _desc('points below it are left out of the fit'))
         dp('two_mass_band', list(idf.TWO_MASS_BAND), _desc('fit band of eq 2.7, J1-J3 [Hz]'))
@@ -174,6 +178,7 @@ class IdentifierNode(Node):
                 'two_mass_band': tuple(gp('two_mass_band').value),
                 'inertia_band': tuple(gp('inertia_band').value),
                 'record_dir': str(gp('record_dir').value),
+                'tone_bound': float(gp('tone_excursion').value),
                 'timeout': float(gp('iteration_timeout').value)}
 
     def _fail(self, handle, result, message):
@@ -192,7 +197,10 @@ class IdentifierNode(Node):
             spec = idf.make_spec(goal_to_dict(goal), self.params, self.dt, cfg['block'],
                                  cfg['fade'])
             tm = two_mass_parameters(self.params, spec.j, spec.posture, model=self.model)
-            blocks = idf.plan_blocks(spec, self.dt, tm.reduced_inertia, tm.N)
+            damping, friction = self._free_losses(spec.j)
+            blocks = idf.plan_blocks(spec, self.dt, tm.reduced_inertia, tm.N,
+                                     damping=damping, friction=friction,
+                                     tone_bound=cfg['tone_bound'])
             if goal.plot_dir:
                 os.makedirs(goal.plot_dir, exist_ok=True)
         except (ValueError, OSError) as exc:
@@ -258,8 +266,7 @@ class IdentifierNode(Node):
         # the step's IMU from the record
         imu_dir = None
         if spec.method == 'step':
-            q_hold = spec.posture.copy()
-            q_hold[spec.j] += spec.amplitude
+            q_hold = np.asarray(blocks[0].trajectory['positions'][1], dtype=float)
             try:
                 imu_dir, _ = idf.imu_direction(self.model, q_hold, spec.j)
             except ValueError as exc:
@@ -294,6 +301,16 @@ class IdentifierNode(Node):
         handle.succeed()
         return result
 
+    def _free_losses(self, j):
+        """Motor-side viscous damping (motor and load friction, the servo's Table 2.1 velocity
+        gain) and Coulomb friction of joint j in the nominal model, for the tone cap."""
+        p = self.params
+        N = float(p.gear_ratio[j])
+        kv = float(identification_gains(j)['kv'][j])
+        damping = float(p.motor_damping[j]) + float(p.load_damping[j]) / N ** 2 + kv
+        friction = float(p.motor_coulomb[j]) + float(p.load_coulomb[j]) / N
+        return damping, friction
+
     def _identify(self, records, joint, method, spec, cfg, imu_dir):
         j = idf.JOINT_NAMES.index(joint)
         N = float(self.params.gear_ratio[j])
@@ -320,6 +337,7 @@ class IdentifierNode(Node):
                              dwell=float(ex.get('dwell', 0.0)),
                              settle=float(ex.get('settle', 0.0)),
                              fade=float(ex.get('fade', 0.0)),
+                             amplitudes=[float(a) for a in ex.get('amplitudes', [])],
                              posture=[float(x) for x in ex['posture']])
             r = self._call('set_mode', SetMode.Request(mode='identification', excitation=msg))
             if r is None or not r.success:

@@ -71,7 +71,70 @@ def test_defaults_and_posture(params):
     s = idf.make_spec({'joint': 'joint_2'}, params, DT)
     assert (s.method, s.f_start, s.f_end, s.duration) == ('sweep', 1.0, 100.0, 180.0)
     assert s.amplitude == idf.DEFAULT_AMPLITUDE[1]
-    np.testing.assert_allclose(s.posture, params.posture('identification'))
+    q = params.posture('identification').copy()
+    q[2] = idf.DECOUPLED_Q3
+    np.testing.assert_allclose(s.posture, q)
+    np.testing.assert_allclose(idf.make_spec({'joint': 'joint_1'}, params, DT).posture,
+                               params.posture('identification'))
+
+
+def test_j2_j3_posture_decouples_them_in_the_nominal_model(params):
+    """The reason for the J2/J3 posture (identification.py, Postures): the nominal J2-J3
+    inertia coupling is strong at the 'identification' posture and small at theirs."""
+    import pinocchio as pin
+    from flexbot_description.model import build_model
+    model = build_model(params)
+    data = model.createData()
+
+    def coupling(q):
+        M = pin.crba(model, data, np.asarray(q, float))
+        M = np.triu(M) + np.triu(M, 1).T
+        return abs(M[1, 2]) / math.sqrt(M[1, 1] * M[2, 2]), \
+            abs(M[0, 1]) / math.sqrt(M[0, 0] * M[1, 1])
+    assert coupling(params.posture('identification'))[0] > 0.5
+    c23, c12 = coupling(idf.default_posture(params, 1)[0])
+    assert c23 < 0.03 and c12 < 0.03
+
+
+def free_inertia_tone(A, f, T, J, D, Fc, vs=0.005, dt=2e-5):
+    """Direct simulation of J dv/dt = A sin(w t) - D v - Fc tanh(v / vs) from rest: max |x|."""
+    w = 2 * math.pi * f
+    n = int(round(T / dt))
+    v = x = 0.0
+    xmax = 0.0
+    for k in range(n):
+        a = (A * math.sin(w * k * dt) - D * v - Fc * math.tanh(v / vs)) / J
+        v += a * dt
+        x += v * dt
+        xmax = max(xmax, abs(x))
+    return xmax
+
+
+@pytest.mark.parametrize('A, f, D, Fc', [(1.5, 2.0, 0.0, 0.0), (1.5, 2.0, 0.0021, 0.147),
+                                         (4.0, 3.0, 0.0021, 0.147), (1.0, 2.0, 0.02, 0.1)])
+def test_tone_excursion_bounds_a_direct_simulation(A, f, D, Fc):
+    """The averaged drift of :func:`tone_excursion` against the free inertia integrated
+    sample by sample (J1's nominal motor-side inertia): within 15 % and never far below."""
+    J, N, T = 0.0061, 145.0, 5.5
+    pred = float(idf.tone_excursion(A, f, T, J, N, D, Fc))
+    sim = free_inertia_tone(A, f, T, J, D, Fc) / N
+    assert pred == pytest.approx(sim, rel=0.15), (pred, sim)
+
+
+def test_sine_by_sine_tones_are_capped_per_frequency(params):
+    s = idf.make_spec({'joint': 'joint_1', 'method': 'sine_by_sine',
+                       'frequencies': [2.0, 3.0, 10.0], 'dwell': 1.0, 'settle': 0.5}, params, DT)
+    tm = two_mass_parameters(params, 0, s.posture)
+    blocks = idf.plan_blocks(s, DT, tm.reduced_inertia, tm.N, damping=0.0021, friction=0.147)
+    amps = [b.excitation['amplitude'] for b in blocks]
+    assert [b.excitation['amplitudes'] for b in blocks] == [[a] for a in amps]
+    assert amps[0] < amps[1] < amps[2] == s.amplitude
+    for b in blocks[:2]:
+        e = idf.tone_excursion(b.excitation['amplitude'], b.f_report, b.duration - 0.5,
+                               tm.reduced_inertia, tm.N, 0.0021, 0.147)
+        assert float(e) == pytest.approx(idf.TONE_EXCURSION, rel=1e-3)
+    # without the model the goal's amplitude goes through unchanged
+    assert all(b.excitation['amplitude'] == s.amplitude for b in idf.plan_blocks(s, DT))
 
 
 def test_sweep_blocks_cover_the_band_at_the_rate(params):
