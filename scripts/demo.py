@@ -44,6 +44,10 @@ QUICK = dict(sweep_duration=6.0, sweep_band=(2.0, 30.0), sines=list(np.geomspace
              dwell=0.4, settle=0.2, iterations=22, dob_per_decade=0.34, ilc=3)
 
 
+# the DOB study's parallel stacks: one per CPU (the demo's own stack only idles meanwhile)
+DOB_WORKERS = max(1, os.cpu_count() or 1)
+
+
 def _lock_domain(first):
     """A ROS domain no other demo uses now (a lock file per domain): runs never mix."""
     for domain in range(first, first + 20):
@@ -270,18 +274,20 @@ def step_tune(g, cfg, figs, report_dir):
                    'ch. 3, eqs 3.2-3.16', rows, plots), r
 
 
-def step_dob(cfg, figs, report_dir, env):
+def step_dob(cfg, figs, report_dir, env, dob_domain):
     from flexbot_tuning.dob_range import format_interval
     from flexbot_tuning.report import Row, Section
     js = os.path.join(figs, 'dob_range_joint_4.json')
     png = os.path.join(figs, 'table_4_1_joint_4.png')
     bar = Progress('DOB range J4 (coarse)', 1)
     bar.update(0, 'dob_range on its own stacks')
-    # its own stacks on a domain apart from the demo's (they would answer the demo's clients)
-    env = dict(env, ROS_DOMAIN_ID=str(int(env['ROS_DOMAIN_ID']) + 30))
+    # its own stacks on domains apart from the demo's (they would answer the demo's clients)
+    # and from any other demo's (see main)
+    env = dict(env, ROS_DOMAIN_ID=str(dob_domain))
     proc = subprocess.run(['ros2', 'run', 'flexbot_tuning', 'dob_range', '--joint', 'joint_4',
                            '--per-decade', str(cfg['dob_per_decade']), '--refine', '0',
-                           '--no-confirm', '--workers', '1', '--json', js, '--out', png,
+                           '--no-confirm', '--workers', str(DOB_WORKERS), '--json', js,
+                           '--out', png,
                            '--quiet'], env=env, capture_output=True, text=True, timeout=900)
     if proc.returncode != 0 or not os.path.isfile(js):
         raise RuntimeError(f'dob_range failed ({proc.returncode}): {proc.stdout[-400:]} '
@@ -357,7 +363,7 @@ def main():
     ap.add_argument('--out', default=os.path.join(ROOT, 'out', 'report'),
                     help='report folder (default out/report): index.html, figures, demo.mcap')
     ap.add_argument('--domain', type=int, default=40, help='first ROS_DOMAIN_ID to try (the '
-                    'DOB study takes the one 30 above)')
+                    'DOB study takes a block of domains 20 above the 20 demo slots)')
     ap.add_argument('--quick', action='store_true', help='every step shortened (tests)')
     ap.add_argument('--skip', default='', help='comma-separated steps to skip: '
                     'identify,gains,tune,dob,shape')
@@ -371,6 +377,9 @@ def main():
         shutil.rmtree(report_dir)
     os.makedirs(os.path.join(figs, 'raw'))
     domain, lock = _lock_domain(args.domain)
+    # the DOB study's stacks take DOB_WORKERS domains of their own, a block per demo slot
+    # (20 above the slots' range): concurrent demos never share one
+    dob_domain = args.domain + 20 + (domain - args.domain) * DOB_WORKERS
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     os.environ.update(env)
     bag = os.path.join(report_dir, 'demo.mcap')
@@ -393,7 +402,7 @@ def main():
         steps = [('identify', lambda: step_identify(graph, cfg, figs, report_dir)[0]),
                  ('gains', lambda: step_initial_gains(graph)),
                  ('tune', lambda: step_tune(graph, cfg, figs, report_dir)[0]),
-                 ('dob', lambda: step_dob(cfg, figs, report_dir, env)),
+                 ('dob', lambda: step_dob(cfg, figs, report_dir, env, dob_domain)),
                  ('shape', lambda: step_shape(graph, cfg, figs, report_dir)[0])]
         for name, run in steps:
             if name in skip:
