@@ -34,6 +34,13 @@ about to be lost, and flattens to gamma as C_t grows (m -> 0): in the DOB the ba
 when the tuner lowers C_t towards eq 4.8's bound.  No sigma_0: the tolerance is the margin itself.
 gamma is chosen as in sec 3.7, B(x_1) = J(x_1)/10 (:meth:`DobBarrier.choose_gamma`).
 
+Where eq 4.7 does not even hold at C_t = C (then C_ue* = C, a loop C stabilises, yet m >= 1: the
+condition is only sufficient; the nominal J1 at home with Table 3.1's gains has m = 2.32,
+sampled 2.45) there is no guarantee to keep, and the barrier cannot start inside its domain.
+``guarantee`` False is that case: B = 0 and the domain is the servo's admission alone (C_t^-1
+stable and proper, C_ue* stable; eq 4.6 still checked once); the margin is still computed and
+reported.
+
 Gradient (sec 3.4: computed apart from the measured cost's): at the maximiser omega* of |T|
 the norm is stationary in omega, so (as for eq 3.15) dm/dx = d|T(j omega*)|/dx at fixed omega*:
 T = H / C_t with H = -C Q / (1 - Q + C G) independent of C_t, so
@@ -247,12 +254,15 @@ class DobBarrier:
     ``models``: the controller's (nominal or identified) two-mass joints; ``c_gains``: the fixed
     C per joint, flat [Kp_1, Kv_1, Ki_1, ...] (the run's x_1); ``gamma`` per joint (scalar
     broadcast); ``q_bandwidth_hz``: f_Q of eq 4.11 (wn = 2 pi f_Q); ``dt``, ``delay_samples``:
-    the sampled loop (the servo's 0.5 ms, no extra delay in lockstep).  ValueError when C does
-    not stabilise a joint or eq 4.6 fails (the framework does not apply)."""
+    the sampled loop (the servo's 0.5 ms, no extra delay in lockstep); ``guarantee``: eq 4.7
+    as barrier and domain (True) or the servo's admission only, B = 0 (False; module
+    docstring).  ValueError when C does not stabilise a joint or eq 4.6 fails (the framework
+    does not apply)."""
 
     def __init__(self, models: Sequence, c_gains, gamma=1.0, dt: float = SERVO_DT,
                  q_bandwidth_hz: float = Q_BANDWIDTH_HZ, points: int = 1500,
-                 delay_samples: int = 0):
+                 delay_samples: int = 0, guarantee: bool = True):
+        self.guarantee = bool(guarantee)
         self.dt = _pos(dt, 'dt')
         f_q = _pos(q_bandwidth_hz, 'q_bandwidth_hz')
         if f_q > 0.25 / self.dt:
@@ -354,6 +364,9 @@ class DobBarrier:
                                                 nan))
                     continue
                 m = self.margin(j, gj)
+                if not self.guarantee:
+                    out.append(DobBarrierResult(0.0, m, np.zeros(3)))
+                    continue
                 if not m.norm < 1.0:
                     out.append(DobBarrierResult(np.inf, m, np.full(3, np.nan)))
                     continue
@@ -383,12 +396,12 @@ class DobBarrier:
                 why = ct_inverse_reason(gj) if np.all(np.isfinite(gj)) else 'non-finite gain'
                 if why:
                     return False, f'joint {j}: {why}'
-                if not r.margin.continuous < 1.0:
+                if self.guarantee and not r.margin.continuous < 1.0:
                     return False, (f'joint {j}: eq 4.7 ||C_t^-1 C Q/(1-Q+CG)||_inf = '
                                    f'{r.margin.continuous:.4g} >= 1 (continuous)')
         except ValueError as exc:
             return False, str(exc)
-        return True, 'eq 4.7 holds (continuous)'
+        return True, ('eq 4.7 holds (continuous)' if self.guarantee else 'C_t^-1 stable')
 
     def sampled_ok(self, x) -> tuple[bool, str]:
         """Check [4] in the DOB: eq 4.7 on the sampled blocks (m_d < 1) and the servo's own
@@ -399,7 +412,7 @@ class DobBarrier:
                 why = ct_inverse_reason(gj) if np.all(np.isfinite(gj)) else 'non-finite gain'
                 if why:
                     return False, f'joint {j}: {why}'
-                if not r.margin.sampled < 1.0:
+                if self.guarantee and not r.margin.sampled < 1.0:
                     return False, (f'joint {j}: eq 4.7 ||C_t^-1 C Q/(1-Q+CG)||_inf = '
                                    f'{r.margin.sampled:.4g} >= 1 (sampled)')
                 roots = np.roots(cue_denominator(jt.c, gj, jt.wn))
@@ -408,12 +421,13 @@ class DobBarrier:
                                    f'{roots[np.argmax(roots.real)]:.4g} (the servo refuses it)')
         except ValueError as exc:
             return False, str(exc)
-        return True, 'eq 4.7 holds (sampled), C_ue* stable'
+        return True, ('eq 4.7 holds (sampled), C_ue* stable' if self.guarantee else
+                      'C_t^-1 stable, C_ue* stable')
 
     def choose_gamma(self, x1, costs, ratio: float = 0.1) -> np.ndarray:
         """gamma per joint such that B_j(x_1) = ``ratio`` * J_j(x_1) (sec 3.7: "an order of
         magnitude less"); ``costs`` the joints' shares of J(x_1).  ValueError when x_1 is
-        outside the domain."""
+        outside the domain.  Without the guarantee B = 0 whatever gamma: returns ones."""
         ratio = _pos(ratio, 'ratio')
         costs = np.broadcast_to(np.asarray(costs, float), (len(self.joints),))
         out = []
@@ -421,6 +435,9 @@ class DobBarrier:
             why = ct_inverse_reason(gj)
             if why:
                 raise ValueError(f'joint {j}: {why}')
+            if not self.guarantee:
+                out.append(1.0)
+                continue
             m = self.margin(j, gj).norm
             if not m < 1.0:
                 raise ValueError(f'joint {j}: eq 4.7 fails at the initial C_t (m = {m:.4g})')

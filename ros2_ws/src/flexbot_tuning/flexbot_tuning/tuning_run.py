@@ -51,21 +51,25 @@ servo's C is its cascade, eq 4.9), switches to ``dob`` (C_t = C, Q of eq 4.11 at
 default 20 Hz), and from then on every iteration's gains go through ``set_gains``, which in dob
 mode replaces C_t only (C untouched).  A restarted servo gets the same sequence again.
 
-Which barrier in dob mode.  Not eq 3.13: in the framework the loop is closed by C_ue* of
-eq 4.3, not by C_t, and its stability rests on eqs 4.6-4.7 (sec 4.3), not on the poles of C_t
-alone with the two-mass joint (eq 3.10) - the point of ch. 4 is that C_t may leave the range
-where it would stabilise the plant by itself (Table 4.1).  The barrier is eq 4.7's small-gain
-margin m = ||C_t^-1 C Q/(1 - Q + C G)||_inf on the same NOMINAL two-mass models, in the form
-of eq 3.13, B = gamma/(1 - m)^2 (:mod:`flexbot_tuning.dob_barrier`), continuous and sampled;
-eq 4.6 and C stabilising G are checked once at the start (a C that fails them is refused).  The
-step-size tree's hard constraints [3]/[4] become C_t^-1 stable, m < 1 (continuous / sampled)
-and the servo's own refusal rule (C_ue* stable).  Eq 4.7 is only sufficient, and its guarantee
-is what the barrier keeps: the Table 4.1 study found the DOB stable far outside it, so "no
-barrier, the servo's admission as the only guard" would also have been defensible; the
-guarantee was preferred because ESC here runs on a real (simulated) plant.  gamma follows the
-same rule as in pid mode (B(x_1) = J(x_1)/10); sigma_0 has no meaning here (a goal's non-zero
-sigma_0 is refused).  The cost side is unchanged: eq 3.27 on the motor-side error of the tuned
-joints (the servo computes it the same way in both modes), plus B.
+Which barrier in dob mode. Not eq 3.13: in the framework the loop is closed by C_ue* of eq 4.3,
+not by C_t, and its stability rests on eqs 4.6-4.7 (sec 4.3), not on the poles of C_t alone with
+the two-mass joint (eq 3.10) - the point of ch. 4 is that C_t may leave the range where it would
+stabilise the plant by itself (Table 4.1). The barrier is eq 4.7's small-gain margin m =
+||C_t^-1 C Q/(1 - Q + C G)||_inf on the same NOMINAL two-mass models, in the form of eq 3.13, B
+= gamma/(1 - m)^2 (:mod:`flexbot_tuning.dob_barrier`), continuous and sampled; eq 4.6 and C
+stabilising G are checked once at the start (a C that fails them is refused). The step-size
+tree's hard constraints [3]/[4] become C_t^-1 stable, m < 1 (continuous / sampled) and the
+servo's own refusal rule (C_ue* stable). Eq 4.7 is only sufficient, and its guarantee is what
+the barrier keeps: the Table 4.1 study found the DOB stable far outside it, so "no barrier, the
+servo's admission as the only guard" would also have been defensible; the guarantee was
+preferred because ESC here runs on a real (simulated) plant. But eq 4.7 may fail already at C_t
+= C (the nominal J1 at home with Table 3.1's gains: m = 2.32, sampled 2.45, though C_ue* = C
+then), and a barrier cannot start outside its domain: for such a start the run uses no barrier
+(B = 0) and the servo's admission rule (C_t^-1 stable and proper, C_ue* stable) as the only hard
+constraint, and says so in the result's message (``dob_barrier`` 'eq 4.7' or 'admission'). gamma
+follows the same rule as in pid mode (B(x_1) = J(x_1)/10); sigma_0 has no meaning here (a goal's
+non-zero sigma_0 is refused). The cost side is unchanged: eq 3.27 on the motor-side error of the
+tuned joints (the servo computes it the same way in both modes), plus B.
 
 A servo that is in dob mode at the start: servo/get_gains then returns C_t, not its cascade, so
 the run reads the cascade by switching to pid first, and restores cascade, mode and C_t at the
@@ -387,6 +391,8 @@ class EscTuning:
         self._need_signals = False
         self._pre = None                                 # the pre-setup barrier (cached)
         self._touched = False                            # start() sent the servo something
+        self.dob_barrier = ''                            # dob: 'eq 4.7' or 'admission'
+        self.dob_margin_x1: Optional[list] = None        # dob: eq 4.7's m per joint at x_1
         self.original_cascade: Optional[dict] = None     # the servo's cascade gains (its C)
 
     # -------------------------------------------------------------------- helpers
@@ -411,9 +417,11 @@ class EscTuning:
         s0 = self.cfg.sigma0 or 1e-9
         return Barrier(self.models, s0, 1.0, self.dt, self.barrier_points)
 
-    def _dob_barrier(self, gamma) -> DobBarrier:
+    def _dob_barrier(self, gamma, guarantee=None) -> DobBarrier:
+        if guarantee is None:
+            guarantee = self.dob_barrier != 'admission'
         try:
-            return DobBarrier(self.models, self.x1, gamma, self.dt)
+            return DobBarrier(self.models, self.x1, gamma, self.dt, guarantee=guarantee)
         except ValueError as exc:
             raise TuneError(f'the DOB framework does not apply with C = the initial gains '
                             f'{gains_dict(self.cfg.joints, self.x1)}: {exc}') from None
@@ -505,6 +513,12 @@ class EscTuning:
         self.x1 = x1
         if cfg.mode == 'dob':
             bar = self._pre_barrier(x1)
+            self.dob_margin_x1 = bar.margins(x1)
+            self.dob_barrier = 'eq 4.7'
+            if not max(self.dob_margin_x1) < 1.0:
+                # no guarantee to keep (module docstring): the servo's admission only
+                self.dob_barrier = 'admission'
+                bar = self._pre = self._dob_barrier(1.0)
             for check in (bar.continuous_ok, bar.sampled_ok):
                 ok, why = check(x1)
                 if not ok:
@@ -709,6 +723,12 @@ class EscTuning:
             msg += (f'; performance cost {perf[0]:.6g} -> {perf[-1]:.6g} '
                     f'({100.0 * (perf[-1] - perf[0]) / perf[0]:+.1f} %), best cost '
                     f'{self.best_cost:.6g}')
+        if cfg.mode == 'dob' and self.dob_margin_x1 is not None:
+            m1 = ', '.join(f'{m:.3g}' for m in self.dob_margin_x1)
+            msg += (f'; dob barrier: eq 4.7 small-gain margin (m at x_1: {m1})'
+                    if self.dob_barrier == 'eq 4.7' else
+                    f'; dob barrier: none, the servo\'s admission only (eq 4.7 fails at C_t = '
+                    f'C: m = {m1})')
         msg += f'; non-ok iterations {self.non_ok}, refused steps {self.refused}; servo holds '
         msg += left + restore_error
         return TuneSummary(success, msg, cfg.joints, initial, final,

@@ -131,14 +131,31 @@ def test_sigma_0_is_refused_in_dob_mode():
     assert cfg(sigma_0=1.0, mode='pid').sigma0 == 1.0
 
 
-def test_initial_gains_outside_eq_4_7_or_a_c_that_does_not_stabilise_change_nothing():
+def test_a_c_that_does_not_stabilise_or_an_improper_c_t_changes_nothing():
     servo = FakeDobServo()
     before = (dict(servo.cascade), servo.mode)
-    with pytest.raises(T.TuneError, match='eq 4.7'):
-        T.EscTuning(cfg(initial_gains=[('joint_4', 20.0, 0.02, 0.2)]), servo, [TM4]).start()
     with pytest.raises(T.TuneError, match='DOB framework does not apply'):
         T.EscTuning(cfg(initial_gains=[('joint_4', 20.0, 50.0, 0.2)]), servo, [TM4]).start()
     assert (servo.cascade, servo.mode) == before and servo.calls == [] and servo.runs == []
+
+
+def test_where_eq_4_7_fails_at_c_t_equal_c_the_run_has_no_barrier_and_says_so():
+    """J1 at home with Table 3.1's gains: m = 2.32 (2.45 sampled) at C_t = C (eq 4.7 is only
+    sufficient); the same for J4 with Kv 0.02.  The run goes on with B = 0 and the servo's
+    admission rule."""
+    tm1 = two_mass_parameters(P, 'joint_1', P.posture('home'))
+    b = DobBarrier([tm1], (10.0, 0.23, 0.1))
+    m = b.margin(0, (10.0, 0.23, 0.1))
+    assert (m.continuous, m.sampled) == pytest.approx((2.32, 2.45), abs=0.01)
+    servo = FakeDobServo(opt=(20.0, 0.03, 0.2))
+    run, s = run_all(cfg(iterations=14, initial_gains=[('joint_4', 20.0, 0.02, 0.2)]), servo)
+    assert run.dob_barrier == 'admission' and not run.barrier.guarantee
+    assert all(h.barrier == 0.0 and h.small_gain >= 1.0 for h in s.history[:1])
+    assert all(h.barrier == 0.0 for h in s.history)
+    assert "dob barrier: none, the servo's admission only" in s.message
+    assert s.non_ok_iterations == 0 and all(m == 'dob' for m, _, _ in servo.runs)
+    run2, s2 = run_all(cfg(iterations=14), FakeDobServo())
+    assert run2.dob_barrier == 'eq 4.7' and 'dob barrier: eq 4.7' in s2.message
 
 
 def test_a_cost_that_pulls_kv_t_below_eq_4_8s_bound_is_held_off_by_the_barrier():
