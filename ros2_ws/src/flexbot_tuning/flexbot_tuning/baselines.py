@@ -153,11 +153,10 @@ def run_nelder_mead(obj: GainObjective, step=0.15) -> BaselineResult:
     res = _start(obj, 'Nelder-Mead (scipy)')
     n = obj.x1.size
     simplex = np.vstack([np.zeros(n), step * np.eye(n)])
+    # Nelder-Mead may stop before the budget (simplex collapsed): no padding iterations
     minimize(obj, np.zeros(n), method='Nelder-Mead', bounds=[(-1.0, 1.0)] * n,
              options={'maxfev': obj.budget, 'initial_simplex': simplex, 'xatol': 1e-4,
                       'fatol': 1e-9})
-    while obj.left > 0 and False:   # noqa: SIM223 - NM stops by itself; no padding runs
-        pass
     res.recommended = obj.best_gains()
     return res
 
