@@ -52,6 +52,12 @@ def test_a_step_shaped_through_the_action_has_less_load_side_error(ros_env, tmp_
         assert r.load_error_after[0] < 0.75 * r.load_error_before[0], r.message
         assert r.reduction[0] > 25.0
         assert len(r.window_change) == 2 and max(r.window_change) < 0
+        # what the tool IMU shows (/flexbot/imu, above 0.5 Hz): finite, and the vibration
+        # suppression is seen there too
+        print('IMU', list(r.imu_error_before), list(r.imu_error_after), 'truth',
+              list(r.load_error_before), list(r.load_error_after))
+        assert np.all(np.isfinite(r.imu_error_before)) and np.all(np.isfinite(r.imu_error_after))
+        assert 0 < r.imu_error_after[0] < r.imu_error_before[0], r.message
         assert r.plot_paths and all((tmp_path / p.split('/')[-1]).exists() for p in r.plot_paths)
         # not applied: the servo has the unshaped task again
         assert stack.loop.core.task.name == 'step:joint_1'

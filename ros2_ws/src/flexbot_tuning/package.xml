@@ -13,6 +13,7 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>flexbot_msgs</exec_depend>
   <exec_depend>flexbot_control</exec_depend>
   <exec_depend>flexbot_description</exec_depend>

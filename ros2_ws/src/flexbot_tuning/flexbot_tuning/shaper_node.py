@@ -22,12 +22,16 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
 
+from flexbot_runtime.codecs import ImuCodec
+from flexbot_runtime.rclpy_private import take_queued
 from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexbot_tuning.shaping import (JOINT_NAMES, Cancelled, Goal, Run, ServoPort, ShapingError,
-                                    shape)
+from flexbot_tuning.shaping import (JOINT_NAMES, LEAD_IN, Cancelled, Goal, Run, ServoPort,
+                                    ShapingError, shape)
 
 ACTION = '/flexbot/shaping/shape'
 
@@ -50,11 +54,69 @@ def _flat(cols):
     return np.ascontiguousarray(np.stack(cols, axis=1), dtype=float).ravel().tolist()
 
 
+IMU_TOPIC = '/flexbot/imu'
+#: a whole square (24,000 samples) fits: the queue is drained in batches, a busy executor loses
+#: nothing (the sim in lockstep runs several times faster than real time)
+IMU_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=32768,
+                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+class ImuCapture:
+    """/flexbot/imu for the span of one iteration: raw messages queued by the subscription,
+    drained in batches (``flexbot_runtime.rclpy_private.take_queued``), decoded after the run
+    and put on the iteration's sample grid by their stamps."""
+
+    def __init__(self, node, group, wait=2.0):
+        self.node = node
+        self.raw = []
+        self.lock = threading.Lock()
+        self.sub = node.create_subscription(Imu, IMU_TOPIC, self._on_msg, IMU_QOS, raw=True,
+                                            callback_group=group)
+        end = time.monotonic() + wait
+        while self.sub.get_publisher_count() == 0 and time.monotonic() < end:
+            time.sleep(0.01)
+        self.matched = self.sub.get_publisher_count() > 0
+
+    def _on_msg(self, data):
+        with self.lock:
+            self.raw.append(data)
+            self.raw.extend(d for d, _ in take_queued(self.sub, 100000))
+
+    def samples(self, t0_ns, n, dt_ns, pre=0, wait=2.0):
+        """(pre + n, 3) linear acceleration [m/s^2] of samples t0 + k dt, k = -pre ... n - 1
+        (NaN where none came; the first ``pre`` at rest before the start), or None when no
+        sample of the span came at all."""
+        codec = ImuCodec('tool0')
+        out = np.full((pre + n, 3), np.nan)
+        end = time.monotonic() + wait
+        seen = 0
+        last = -1
+        while True:
+            with self.lock:
+                self.raw.extend(d for d, _ in take_queued(self.sub, 100000))
+                batch, self.raw = self.raw, []
+            for data in batch:
+                m = codec.decode(data)
+                k = int(round((m.sec * 1_000_000_000 + m.nanosec - t0_ns) / dt_ns))
+                if -pre <= k < n:
+                    out[pre + k] = m.linear_acceleration
+                    seen += 1
+                last = max(last, k)
+            if last >= n - 1 or time.monotonic() > end:
+                break
+            time.sleep(0.01)
+        return out if seen else None
+
+    def close(self):
+        self.node.destroy_subscription(self.sub)
+
+
 class ServicePort(ServoPort):
     """The servo through its services (blocking calls from the action's thread)."""
 
     def __init__(self, node, group, dt, timeout):
         self.node, self.dt, self.timeout = node, float(dt), float(timeout)
+        self.group = group
         self.c_traj = node.create_client(SetTrajectory, '/flexbot/servo/set_trajectory',
                                          callback_group=group)
         self.c_run = node.create_client(RunIteration, '/flexbot/servo/run_iteration',
@@ -98,16 +160,29 @@ class ServicePort(ServoPort):
         return r.samples
 
     def run(self):
-        r = self.call(self.c_run, RunIteration.Request(return_signals=True),
-                      timeout=self.timeout + 60.0)
-        s = r.signals
-        n = len(s.time)
+        cap = ImuCapture(self.node, self.group) if self.record_imu else None
+        try:
+            r = self.call(self.c_run, RunIteration.Request(return_signals=True),
+                          timeout=self.timeout + 60.0)
+            s = r.signals
+            n = len(s.time)
+            imu = pre = None
+            if cap is not None and cap.matched and n:
+                t0 = r.result.start_time
+                k0 = int(round(LEAD_IN / self.dt))
+                full = cap.samples(t0.sec * 1_000_000_000 + t0.nanosec, n,
+                                   int(round(self.dt * 1e9)), pre=k0)
+                if full is not None:
+                    pre, imu = full[:k0], full[k0:]
+        finally:
+            if cap is not None:
+                cap.close()
 
         def a(x):
             return np.asarray(x, dtype=float).reshape(n, 6) if n else np.zeros((0, 6))
         return Run(r.result.status, r.message, self.dt, a(s.motor_position_ref),
                    a(s.motor_position), a(s.load_position_ref), a(s.load_position),
-                   a(s.feedforward))
+                   a(s.feedforward), imu, pre)
 
     def gains(self):
         r = self.call(self.c_gains, GetGains.Request())
@@ -225,14 +300,14 @@ class ShaperNode(Node):
             result.success, result.message = False, f'shaping failed: {type(exc).__name__}: {exc}'
             self.get_logger().error(result.message)
             return result
-        nan = [float('nan')] * len(out.joints)
         result.success = True
         result.k_j = [float(x) for x in out.kj]
         result.d_j = [float(x) for x in out.dj]
         result.load_error_before = out.load_error_before.tolist()
         result.load_error_after = out.load_error_after.tolist()
-        result.imu_error_before = nan        # not estimated (see the README)
-        result.imu_error_after = nan
+        # what the tool IMU shows (above shaping.IMU_F_CUT; NaN when no IMU sample came)
+        result.imu_error_before = [float(x) for x in out.imu_error_before]
+        result.imu_error_after = [float(x) for x in out.imu_error_after]
         result.reduction = out.reduction.tolist()
         result.worst_window_start, result.worst_window_end, result.worst_window_change = \
             (float(x) for x in out.worst_window)

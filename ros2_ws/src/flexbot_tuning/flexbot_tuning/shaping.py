@@ -93,6 +93,8 @@ class Run:
     load_ref: np.ndarray
     load: np.ndarray
     feedforward: np.ndarray | None = None
+    imu: np.ndarray | None = None      # (T, 3) tool0 specific force [m/s^2] (NaN: no sample)
+    imu_pre: np.ndarray | None = None  # (P, 3) the same at rest just before the start
 
     @property
     def time(self):
@@ -114,9 +116,12 @@ class Load:
 
 
 class ServoPort:
-    """The servo as the procedure sees it (override all four)."""
+    """The servo as the procedure sees it (override all four).  ``record_imu``: set by the
+    procedure around its evaluation runs; a port that can read the tool IMU then fills
+    :attr:`Run.imu` (others leave it None: the IMU errors are NaN)."""
 
     dt = 5e-4
+    record_imu = False
 
     def load(self, what: Load) -> int:
         """Load a task (ShapingError with the servo's reason when refused); returns samples."""
@@ -195,6 +200,8 @@ class Outcome:
     notes: list = field(default_factory=list)
     transient: tuple = (float('nan'), float('nan'))   # 2-norms without each window's settled error
     message: str = ''
+    imu_error_before: np.ndarray | None = None   # per joint [rad], the IMU's view (imu_load_error)
+    imu_error_after: np.ndarray | None = None
 
 
 class Cancelled(Exception):
@@ -212,6 +219,93 @@ def load_errors(q_desired, run: Run, n=None):
     """(T, 6) q_d - q_l over n samples (both padded with their last sample)."""
     n = max(len(q_desired), len(run.load)) if n is None else n
     return _pad(q_desired, n) - _pad(run.load, n)
+
+
+IMU_F_CUT = 0.5        # Hz: below it the IMU's double integral is not trusted (bias, tilt)
+
+
+def imu_load_error(model, q, dq, ddq, imu, joints, dt, f_cut=IMU_F_CUT, frame='tool0',
+                   q_tilt=None, passes=3, rest=200):
+    """The load-side error as the tool IMU shows it: (T, len(joints)) [rad], the error of the
+    shaped joints above ``f_cut``.
+
+    The IMU reads the specific force f = R^T (a - g) of ``frame`` in its own coordinates
+    (ADIS16400 on tool0, sec 2.4).  The load is taken as q_l = q_s - e with q_s = ``q_tilt``
+    (default q: the desired posture; give it with the static sag, q + tau_g / k_j's estimate, as
+    a sagging arm tilts the IMU by its sag, g x 3.4e-3 rad = 0.03 m/s^2 for J3 on the square,
+    turning with the arm) and e the error of the shaped joints (the others on their reference).
+    Each pass predicts the tool's acceleration a_p = J(q_l) qdd_d + dJ(q_l, dq_l) dq_l from the
+    nominal kinematics with the current estimate of e (none in the first: the desired motion),
+    solves J(q_l)[:, joints] e'' = a_p - (R(q_l) f + g) by least squares on the linear rows, and
+    integrates twice in the frequency domain with the zero-phase weight
+    1 / (1 + (omega_c / omega)^4).  The later passes put the velocity terms of the error
+    (centripetal 2 r qd_1 e'_1 of a ringing base, read as a radial J2/J3 error otherwise) into
+    the prediction.  A constant accelerometer bias and the static sag itself are not in the
+    result (the IMU cannot see a constant offset); the ringing and transient deflection
+    (~ 1-15 Hz here) are.  The record must start at rest: the mean of f - R^T (a_p - g) over
+    its first ``rest`` samples is taken as the accelerometer's bias (in its own frame, so it
+    does not turn into a false error when the tool turns).  Missing samples (NaN rows) are
+    interpolated."""
+    import pinocchio as pin
+    q, dq, ddq = (np.asarray(a, float) for a in (q, dq, ddq))
+    qt = q if q_tilt is None else np.asarray(q_tilt, float)
+    if qt.shape != q.shape:
+        raise ValueError(f'q_tilt must have the shape of q {q.shape}, got {qt.shape}')
+    f = np.array(imu, dtype=float)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) != len(q):
+        raise ValueError(f'imu must be (T, 3) with T = {len(q)} samples, got {f.shape}')
+    ok = np.all(np.isfinite(f), axis=1)
+    if ok.sum() < 0.9 * len(f):
+        raise ValueError(f'only {int(ok.sum())} of {len(f)} IMU samples')
+    if not ok.all():
+        k = np.arange(len(f))
+        for c in range(3):
+            f[:, c] = np.interp(k, k[ok], f[ok, c])
+    data = model.createData()
+    fid = model.getFrameId(frame)
+    g = np.array(model.gravity.linear, float)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    n, m = len(q), len(joints)
+    pad = int(round(2.0 / (f_cut * dt)))
+    w = 2 * np.pi * np.fft.rfftfreq(n + 2 * pad, dt)
+    wc = 2 * np.pi * f_cut
+    with np.errstate(divide='ignore', invalid='ignore'):
+        weight = np.where(w > 0, 1.0 / (1.0 + (wc / w) ** 4), 0.0)
+        integ = [np.where(w > 0, weight / (1j * w), 0.0), np.where(w > 0, -weight / w ** 2, 0.0)]
+
+    def integrate(acc):
+        """(e', e) from e'' (T, m): above f_cut, padded at rest on both ends (with the means
+        of the first and last ``rest`` samples: one sample carries the sensor's noise)."""
+        acc = acc - acc[:rest].mean(axis=0)
+        x = np.concatenate([np.zeros((pad, m)), acc,
+                            np.repeat(acc[-rest:].mean(axis=0)[None], pad, axis=0)])
+        X = np.fft.rfft(x, axis=0)
+        return [np.fft.irfft(X * h[:, None], n=len(x), axis=0)[pad:pad + n] for h in integ]
+
+    rest = int(min(max(1, rest), n))
+    bias = np.zeros(3)
+    for k in range(rest):
+        pin.forwardKinematics(model, data, qt[k], dq[k], ddq[k])
+        pin.updateFramePlacement(model, data, fid)
+        a_p = pin.getFrameClassicalAcceleration(model, data, fid, lwa).linear
+        bias += f[k] - data.oMf[fid].rotation.T @ (a_p - g)
+    f -= bias / rest
+    e = np.zeros((n, m))
+    de = np.zeros((n, m))
+    ql, dql = qt.copy(), dq.copy()
+    for _ in range(max(1, int(passes))):
+        ql[:, joints] = qt[:, joints] - e
+        dql[:, joints] = dq[:, joints] - de
+        ee = np.empty((n, m))
+        for k in range(n):
+            pin.forwardKinematics(model, data, ql[k], dql[k], ddq[k])
+            pin.updateFramePlacement(model, data, fid)
+            a_p = pin.getFrameClassicalAcceleration(model, data, fid, lwa).linear
+            da = a_p - (data.oMf[fid].rotation @ f[k] + g)
+            J = pin.computeFrameJacobian(model, data, ql[k], fid, lwa)[:3, joints]
+            ee[k] = np.linalg.lstsq(J, da, rcond=None)[0]
+        de, e = integrate(ee)
+    return e
 
 
 def task_windows(dq, joints, dt, threshold=1e-3):
@@ -291,7 +385,11 @@ class Procedure:
     def _run(self, what: Load, phase, it, joints, q_desired=None):
         self._check_cancel()
         self.port.load(what)
-        r = self.port.run()
+        self.port.record_imu = phase == 'evaluate'
+        try:
+            r = self.port.run()
+        finally:
+            self.port.record_imu = False
         if r.status != 'ok':
             raise ShapingError(f'{what.label or what.task or "trajectory"}: iteration '
                                f'{r.status}: {r.message}')
@@ -504,7 +602,10 @@ class Procedure:
                          for a, w in ((qd, 1.0), (dqd, 0.0), (ddqd, 0.0)))
         before = Run(before.status, before.message, dt,
                      *(np.vstack([np.repeat(a[:1], k0, axis=0), a]) for a in (
-                         before.motor_ref, before.motor, before.load_ref, before.load)))
+                         before.motor_ref, before.motor, before.load_ref, before.load)),
+                     imu=None if before.imu is None else np.vstack([
+                         before.imu_pre[-k0:] if before.imu_pre is not None and
+                         len(before.imu_pre) >= k0 else np.full((k0, 3), np.nan), before.imu]))
         identified, ilc_norms = [], []
         for i, j in enumerate(joints):
             if k[i] == 0:
@@ -551,6 +652,8 @@ class Procedure:
                       shown, corr, pred, ilc_norms)
         out.load_error_after_own = np.linalg.norm(load_errors(after.load_ref, after)[:, joints],
                                                   axis=0)
+        out.imu_error_before, out.imu_error_after = self.imu_errors(
+            joints, models, qd, dqd, ddqd, (before, after), n)
         out.notes = list(self.notes)
         out.transient = transient
         grew = [w for w in wins if w[4] > 0]
@@ -558,8 +661,42 @@ class Procedure:
                        f'{np.linalg.norm(e0):.4g} -> {np.linalg.norm(e1):.4g} rad '
                        f'({-overall:+.1f} %); {len(wins)} windows, '
                        + (f'{len(grew)} grew (worst {max(w[4] for w in grew):+.1f} %)' if grew
-                          else 'none grew') + ''.join(f'; {x}' for x in self.notes))
+                          else 'none grew')
+                       + (f'; IMU (above {IMU_F_CUT:g} Hz) {np.linalg.norm(out.imu_error_before):.4g}'
+                          f' -> {np.linalg.norm(out.imu_error_after):.4g} rad'
+                          if np.all(np.isfinite(out.imu_error_before)) else '')
+                       + ''.join(f'; {x}' for x in self.notes))
         return out
+
+    def imu_errors(self, joints, models, qd, dqd, ddqd, runs, n):
+        """Per run, the load error 2-norm per shaped joint as the tool IMU shows it
+        (:func:`imu_load_error`, above IMU_F_CUT) against the desired qd (padded to n samples at
+        rest); the posture for its kinematics is the motor's theta_m / N minus the nominal
+        deflection tau_l / k_j (k_j of the shaping for the shaped joints, nominal for the
+        others).  NaN (and a note) for a run without IMU samples."""
+        from flexbot_control.feedforward import load_torques
+        nan = np.full(len(joints), np.nan)
+        if any(r.imu is None for r in runs):
+            self.notes.append('no IMU samples from the servo port: IMU errors NaN')
+            return nan, nan.copy()
+        q, dq, ddq = _pad(qd, n), _pad(dqd, n), _pad(ddqd, n)
+        dq[len(qd):] = 0.0
+        ddq[len(qd):] = 0.0
+        k = np.array(self.params.joint_stiffness, float)
+        for j in joints:
+            k[j] = models[j].kj
+        tau = load_torques(self.model, q, dq, ddq)
+        out = []
+        for r in runs:
+            try:
+                q_s = _pad(r.motor, n) / self.N - tau / k
+                e = imu_load_error(self.model, q, dq, ddq, _pad(r.imu, n), joints, self.port.dt,
+                                   q_tilt=q_s)
+                out.append(np.linalg.norm(e, axis=0))
+            except ValueError as exc:
+                self.notes.append(f'IMU error not estimated: {exc}')
+                out.append(nan.copy())
+        return out[0], out[1]
 
     def restore(self):
         """Load the original (unshaped) task again."""

@@ -203,3 +203,57 @@ def test_deflection_puts_the_motor_ahead_by_the_nominal_load_torque_over_k():
     # the ZV/ZVD baselines are the shapers alone
     zv, *_ = proc.shaped_load('zv', [2], {2: models[2]}, tr.q, tr.dq, tr.ddq, True)
     assert not zv.motor_reference
+
+
+def _ringing(t, t0, amp, f, zeta):
+    x = np.clip(t - t0, 0.0, None)
+    return np.where(t >= t0, amp * np.exp(-zeta * 2 * np.pi * f * x) * np.sin(2 * np.pi * f * x),
+                    0.0)
+
+
+def test_the_imu_shows_the_load_error_above_its_cut_off():
+    # a load that rings behind a J1-J3 move (with a constant sag the IMU cannot see): the
+    # specific force of tool0 at the true load motion, with an accelerometer bias, read back
+    # as the load error of the three joints, equal to the true error above the cut-off
+    import pinocchio as pin
+    from flexbot_control.tasks import DEFAULT_SQUARE_START
+    from flexbot_tuning.shaping import IMU_F_CUT, imu_load_error
+    tr = step_task('joint_1', DEFAULT_SQUARE_START, DT, rise_time=0.3, hold=1.0, settle=2.0)
+    qd, dqd, ddqd = tr.q, tr.dq, tr.ddq          # (the record ends at rest, as the tasks do)
+    n = len(qd)
+    t = np.arange(n) * DT
+    e = np.zeros((n, 6))
+    e[:, 0] = _ringing(t, 0.3, 2e-3, 10.0, 0.06) - _ringing(t, 1.6, 2e-3, 10.0, 0.06)
+    e[:, 1] = 3e-4 * np.sin(2 * np.pi * 3.0 * t) * (t > 0.5) * (t < 2.5)
+    e[:, 2] = _ringing(t, 0.3, -1e-3, 9.0, 0.05) + 3.4e-3          # + the sag
+    de = np.gradient(e, DT, axis=0)
+    dde = np.gradient(de, DT, axis=0)
+    ql, dql, ddql = qd - e, dqd - de, ddqd - dde
+    data = MODEL.createData()
+    fid = MODEL.getFrameId('tool0')
+    g = np.array(MODEL.gravity.linear)
+    imu = np.empty((n, 3))
+    for k in range(n):
+        pin.forwardKinematics(MODEL, data, ql[k], dql[k], ddql[k])
+        pin.updateFramePlacement(MODEL, data, fid)
+        a = pin.getFrameClassicalAcceleration(MODEL, data, fid, pin.LOCAL).linear
+        imu[k] = a - data.oMf[fid].rotation.T @ g
+    imu += np.array([0.05, -0.03, 0.02])                            # bias [m/s^2]
+    imu[3000:3003] = np.nan                                         # three samples lost
+    tilt = qd.copy()
+    tilt[:, 2] -= 3.4e-3                                 # the sag, as the procedure estimates it
+    est = imu_load_error(MODEL, qd, dqd, ddqd, imu, [0, 1, 2], DT, q_tilt=tilt)
+    assert est.shape == (n, 3) and np.all(np.isfinite(est))
+    # the truth above the cut-off (same zero-phase weight, no sag)
+    w = 2 * np.pi * np.fft.rfftfreq(n, DT)
+    with np.errstate(divide='ignore'):
+        wgt = np.where(w > 0, 1.0 / (1.0 + (2 * np.pi * IMU_F_CUT / w) ** 4), 0.0)
+    hp = np.fft.irfft(np.fft.rfft(e[:, :3] - e[:1, :3], axis=0) * wgt[:, None], n=n, axis=0)
+    for j in range(3):
+        assert np.linalg.norm(est[:, j] - hp[:, j]) < 0.1 * np.linalg.norm(hp[:, j]), j
+    # J1's ringing is all above the cut-off: the IMU's 2-norm is the truth's within 10 %
+    assert np.linalg.norm(est[:, 0]) == pytest.approx(np.linalg.norm(e[:, 0]), rel=0.1)
+    with pytest.raises(ValueError, match='imu must be'):
+        imu_load_error(MODEL, qd, dqd, ddqd, imu[:, :2], [0], DT)
+    with pytest.raises(ValueError, match='IMU samples'):
+        imu_load_error(MODEL, qd, dqd, ddqd, np.full((n, 3), np.nan), [0], DT)
