@@ -194,15 +194,15 @@ class JointStateCodec(_NamedCodec):
         if position is not None:
             if len(position) != n:
                 raise CodecError(f'JointState position needs {n} values, got {len(position)}')
-            np.copyto(self.position, position)
+            self.position[:] = position
         if velocity is not None:
             if len(velocity) != n:
                 raise CodecError(f'JointState velocity needs {n} values, got {len(velocity)}')
-            np.copyto(self.velocity, velocity)
+            self.velocity[:] = velocity
         if effort is not None:
             if len(effort) != n:
                 raise CodecError(f'JointState effort needs {n} values, got {len(effort)}')
-            np.copyto(self.effort, effort)
+            self.effort[:] = effort
         return self.buf
 
     def decode(self, data):
@@ -300,7 +300,7 @@ class MotorCommandCodec(_NamedCodec):
             if len(torque) != self.n:
                 raise CodecError(f'MotorCommand torque needs {self.n} values, got '
                                  f'{len(torque)}')
-            np.copyto(self.torque, torque)
+            self.torque[:] = torque
         return self.buf
 
     def decode(self, data):
@@ -383,17 +383,17 @@ class ImuCodec(_Codec):
             if len(angular_velocity) != 3:
                 raise CodecError(f'Imu angular_velocity needs 3 values, got '
                                  f'{len(angular_velocity)}')
-            np.copyto(self.angular_velocity, angular_velocity)
+            self.angular_velocity[:] = angular_velocity
         if linear_acceleration is not None:
             if len(linear_acceleration) != 3:
                 raise CodecError(f'Imu linear_acceleration needs 3 values, got '
                                  f'{len(linear_acceleration)}')
-            np.copyto(self.linear_acceleration, linear_acceleration)
+            self.linear_acceleration[:] = linear_acceleration
         if orientation is not None:
             if len(orientation) != 4:
                 raise CodecError(f'Imu orientation needs 4 values (x, y, z, w), got '
                                  f'{len(orientation)}')
-            np.copyto(self.orientation, orientation)
+            self.orientation[:] = orientation
         return self.buf
 
     def decode(self, data):
@@ -434,6 +434,11 @@ class PoseStampedCodec(_Codec):
         self.frame_id = frame_id
         self.position = t.doubles_view('pose.position.x', 3)
         self.orientation = t.doubles_view('pose.orientation.x', 4)
+        # position and orientation are adjacent doubles on the wire: x y z qx qy qz qw in one
+        # view (e.g. pinocchio.SE3ToXYZQUAT's output, one copy per sample)
+        if t.offset('pose.orientation.x') != t.offset('pose.position.x') + 24:
+            raise RuntimeError('PoseStamped layout: orientation does not follow position')
+        self.pose = t.doubles_view('pose.position.x', 7)
         self._spans = (self._string_span('header.frame_id'),)
 
     def encode(self, sec, nanosec, position=None, orientation=None):
@@ -443,12 +448,12 @@ class PoseStampedCodec(_Codec):
         if position is not None:
             if len(position) != 3:
                 raise CodecError(f'PoseStamped position needs 3 values, got {len(position)}')
-            np.copyto(self.position, position)
+            self.position[:] = position
         if orientation is not None:
             if len(orientation) != 4:
                 raise CodecError(f'PoseStamped orientation needs 4 values (x, y, z, w), got '
                                  f'{len(orientation)}')
-            np.copyto(self.orientation, orientation)
+            self.orientation[:] = orientation
         return self.buf
 
     def decode(self, data):

@@ -52,15 +52,21 @@ class MotorEncoders:
         self.velocity = np.zeros(N_J) if velocity_out is None else velocity_out
         self._prev = np.zeros(N_J)
         self._raw = np.zeros(N_J)
+        self._new = np.zeros(N_J)
+        # the scale factors as arrays: a ufunc with a Python float operand converts it per call
+        self._cpr = np.full(N_J, self.counts_per_rad)
+        self._rpc = np.full(N_J, self.rad_per_count)
+        self._inv_dt = np.zeros(N_J)
+        self._inv_dt_of = None
         self._alpha_dt = None
         self._alpha = 1.0
 
     def quantize(self, theta, out=None) -> np.ndarray:
         """floor(theta * counts / 2pi) * 2pi / counts."""
         out = np.empty(N_J) if out is None else out
-        np.multiply(theta, self.counts_per_rad, out=out)
+        np.multiply(theta, self._cpr, out=out)
         np.floor(out, out=out)
-        np.multiply(out, self.rad_per_count, out=out)
+        np.multiply(out, self._rpc, out=out)
         return out
 
     def reset(self, theta) -> None:
@@ -71,13 +77,20 @@ class MotorEncoders:
 
     def read(self, theta, dt: float):
         """Sample the encoders at motor angle theta, ``dt`` after the previous sample."""
-        np.copyto(self._prev, self.position)
-        self.quantize(theta, out=self.position)
-        np.subtract(self.position, self._prev, out=self._raw)
-        np.multiply(self._raw, 1.0 / dt, out=self._raw)
+        new, pos = self._new, self.position
+        np.multiply(theta, self._cpr, out=new)           # quantize(theta), inlined
+        np.floor(new, out=new)
+        np.multiply(new, self._rpc, out=new)
+        if dt != self._inv_dt_of:
+            self._inv_dt.fill(1.0 / dt)
+            self._inv_dt_of = dt
+        np.subtract(new, pos, out=self._raw)
+        pos[:] = new
         if self.velocity_filter_hz is None:
-            np.copyto(self.velocity, self._raw)
+            # the raw one-sample difference straight into the velocity output
+            np.multiply(self._raw, self._inv_dt, out=self.velocity)
         else:
+            np.multiply(self._raw, self._inv_dt, out=self._raw)
             if dt != self._alpha_dt:
                 self._alpha = 1.0 - math.exp(-2.0 * math.pi * self.velocity_filter_hz * dt)
                 self._alpha_dt = dt
@@ -106,6 +119,13 @@ class ToolImu:
         self.accel_sigma = imu.accel_noise_density * nb
         self._sigma = np.array([self.gyro_sigma] * 3 + [self.accel_sigma] * 3)
         self._g_world = np.array(model.gravity.linear, dtype=float)
+        # gravity along the world z alone (pinocchio's default): R^T g is R's last row times
+        # g_z, bit for bit (the other two products are exact zeros)
+        self._g_z = np.full(3, self._g_world[2]) if not self._g_world[:2].any() else None
+        self._g_t = np.zeros(3)
+        # tool0's placement in the IMU's data: pinocchio hands out a reference into
+        # data.oMf, updated by every read (the ground-truth pose reads it from here)
+        self.placement = self.data.oMf[self.fid]
         self.bias = np.zeros(6)
         self._noise = np.zeros(6)
         self._out = np.zeros(6) if out is None else out   # [gyro, accel], caller-owned or own
@@ -152,8 +172,14 @@ class ToolImu:
         out = self._out
         out[:3] = pin.getFrameVelocity(m, d, fid, pin.LOCAL).angular
         # f = a - R^T g_world (as true_values)
-        np.subtract(pin.getFrameClassicalAcceleration(m, d, fid, pin.LOCAL).linear,
-                    d.oMf[fid].rotation.T @ self._g_world, out=self.accel)
+        R = self.placement.rotation
+        gt = self._g_t
+        if self._g_z is not None:
+            np.multiply(R[2], self._g_z, out=gt)    # (g_z as a 3-array)
+        else:
+            np.dot(R.T, self._g_world, out=gt)
+        np.subtract(pin.getFrameClassicalAcceleration(m, d, fid, pin.LOCAL).linear, gt,
+                    out=self.accel)
         i = self._block_next
         if i >= self._NOISE_BLOCK:
             block = self.rng.standard_normal((self._NOISE_BLOCK, 6))
@@ -216,6 +242,9 @@ class SensorSuite:
                                       position_out=self.encoder_position,
                                       velocity_out=self.encoder_velocity)
         self.imu = ToolImu(robot.params, robot.model, seed, out=self.buffer[18:24])
+        k = dict(zip((name for name, _ in FIELDS),
+                     np.cumsum([0] + [n for _, n in FIELDS])))['tool_position']
+        self._pose = self.buffer[k:k + 7]           # tool_position + tool_quaternion, adjacent
         self.time = 0.0
         self.reset(seed)
 
@@ -233,10 +262,9 @@ class SensorSuite:
         self.imu.read(r.q, r.dq, r.ddq)                   # into the buffer's views
         np.copyto(self.q, r.q)
         np.copyto(self.dq, r.dq)
-        # the IMU's forward kinematics left the tool placement in its data
-        M = self.imu.data.oMf[self.imu.fid]
-        self.tool_position[:] = M.translation
-        self.tool_quaternion[:] = pin.Quaternion(M.rotation).coeffs()
+        # the IMU's forward kinematics left the tool placement in its data: position and
+        # quaternion (x y z w) in one call, into the two adjacent views
+        self._pose[:] = pin.SE3ToXYZQUAT(self.imu.placement)
         self.time = r.time
 
     def sample(self, dt: float) -> SensorSample:

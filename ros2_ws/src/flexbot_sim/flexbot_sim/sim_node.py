@@ -112,7 +112,11 @@ class SimNode(Node):
         q0 = self._initial_posture()
         self.robot = FlexibleJointRobot(self.params, substeps=substeps, dt=self.dt, q0=q0)
         self.q0 = q0
-        self.encoders = MotorEncoders(self.params)
+        names = list(JOINT_NAMES)
+        self.c_enc = JointStateCodec(names)
+        # the encoders read straight into the message's position and velocity fields
+        self.encoders = MotorEncoders(self.params, position_out=self.c_enc.position,
+                                      velocity_out=self.c_enc.velocity)
         self.imu = ToolImu(self.params, self.robot.model, int(gp('seed').value))
         self.encoders.reset(self.robot.theta)
         self.lockstep_timeout = float(gp('lockstep_timeout').value)
@@ -120,6 +124,7 @@ class SimNode(Node):
         self.pub_clock = bool(gp('publish_clock').value)
         self.pub_truth = bool(gp('publish_ground_truth').value)
         self.pub_imu = bool(gp('publish_imu').value)
+        self._gear_ratio = self.params.gear_ratio
         if gp('brakes_on_start').value:
             self.robot.set_brakes(np.ones(6, dtype=bool))
 
@@ -146,8 +151,6 @@ class SimNode(Node):
         # (flexbot_runtime.codecs); the IMU's covariance is the white-noise variance per sample
         # of the IMU model (ADIS16400 figures of the parameter file), diagonal as sensor_msgs/Imu
         # asks for; no orientation estimate
-        names = list(JOINT_NAMES)
-        self.c_enc = JointStateCodec(names)
         self.c_load = JointStateCodec(names)
         self.c_imu = ImuCodec(
             'tool0', angular_velocity_covariance=np.diag([self.imu.gyro_sigma ** 2] * 3).ravel(),
@@ -220,26 +223,30 @@ class SimNode(Node):
 
         Order: the encoders first (a servo's cue to answer, in lockstep), then the ground truth,
         the IMU and /clock, which the sim packs and sends while a separate servo process
-        answers on the other core (the servo records the ground truth by its stamp)."""
-        self._stamp = sec, nsec = self.stamp_of(self.k)
+        answers on the other core (the servo records the ground truth by its stamp).
+        Hot path (once per sample): the encoders read into the message's own fields, the tool
+        pose comes from the IMU's kinematics in one pinocchio call."""
+        self._stamp = sec, nsec = divmod(self.k * self.dt_ns, 1_000_000_000)   # stamp_of(k)
         r = self.robot
-        pos, vel = self.encoders.read(r.theta, self.dt)
+        pos, vel = self.encoders.read(r.theta, self.dt)     # into c_enc.position, .velocity
         self._enc_pos, self._enc_vel = pos, vel
-        self.p_enc.publish(self.c_enc.encode(sec, nsec, pos, vel, r.tau_applied))
+        self.p_enc.publish(self.c_enc.encode(sec, nsec, effort=r.tau_applied))
         self.last_sample_wall = time.monotonic()
         self.awaiting = True
-        if self.pub_truth:
+        truth = self.pub_truth
+        if truth:
             c = self.c_load
-            np.multiply(r.tau_applied, r.params.gear_ratio, out=c.effort)   # load side
+            np.multiply(r.tau_applied, self._gear_ratio, out=c.effort)   # load side
             self.p_load.publish(c.encode(sec, nsec, r.q, r.dq))
-        if self.pub_imu or self.pub_truth:
+        if self.pub_imu or truth:
             gyro, acc = self.imu.read(r.q, r.dq, r.ddq)
-        if self.pub_imu:
-            self.p_imu.publish(self.c_imu.encode(sec, nsec, gyro, acc))
-        if self.pub_truth:
-            placement = self.imu.data.oMf[self.imu.fid]   # tool0 from the IMU's kinematics
-            self.p_pose.publish(self.c_pose.encode(sec, nsec, placement.translation,
-                                                   _quat_xyzw(placement.rotation)))
+            if self.pub_imu:
+                self.p_imu.publish(self.c_imu.encode(sec, nsec, gyro, acc))
+            if truth:
+                # tool0 from the IMU's kinematics: position and quaternion (x y z w) at once
+                c = self.c_pose
+                c.pose[:] = pin.SE3ToXYZQUAT(self.imu.placement)
+                self.p_pose.publish(c.encode(sec, nsec))
         if self.pub_clock:
             self.p_clock.publish(self.c_clock.encode(sec, nsec))
 
@@ -283,7 +290,8 @@ class SimNode(Node):
         the brakes on) when it gives none or a non-finite one."""
         sec, nsec = self._stamp                    # of the sample publish_sample just sent
         u = self._controller.answer(sec, nsec, self._enc_pos, self._enc_vel, self.robot.q)
-        if u is None or not math.isfinite(np.add.reduce(u)):
+        # finite: a NaN or inf makes the sum non-finite (on a list: cheaper than a reduction)
+        if u is None or not math.isfinite(sum(u.tolist() if hasattr(u, 'tolist') else u)):
             self.robot.set_brakes(np.ones(6, dtype=bool))     # brakes first, then report
             self._reject('the coupled controller gave no finite torque')
             self.tau[:] = 0.0
@@ -529,11 +537,6 @@ class SimNode(Node):
         s.payload_mass = float(self.robot.payload_mass)
         s.message = self.message
         self.p_status.publish(s)
-
-
-def _quat_xyzw(R):
-    """Unit quaternion (x, y, z, w) of a rotation matrix, as a float64 array."""
-    return pin.Quaternion(R).coeffs()
 
 
 def main(args=None):
