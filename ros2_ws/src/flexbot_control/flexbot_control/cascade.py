@@ -136,8 +136,6 @@ def validate_torque_limit(torque_limit, n: int = N_JOINTS) -> np.ndarray:
     return lim
 
 
-_any = np.logical_or.reduce     # the ufunc reduction, without ndarray.any's wrappers
-
 class PPICascade:
     """Vectorised discrete P-PI cascade of eq 2.12 with torque limits and conditional-integration
     anti-windup (see the module docstring for the discretisation).
@@ -210,47 +208,50 @@ class PPICascade:
         """
         ev = self._ev
         tmp = self._tmp
+        subtract, add, multiply = np.subtract, np.add, np.multiply
         # velocity command and velocity error: e_v = Kp (theta_ref - theta) + dtheta_ref - dtheta
-        np.subtract(theta_ref, theta, out=ev)
-        np.multiply(ev, self.kp, out=ev)
-        np.add(ev, dtheta_ref, out=ev)
-        np.subtract(ev, dtheta, out=ev)
+        subtract(theta_ref, theta, out=ev)
+        multiply(ev, self.kp, out=ev)
+        add(ev, dtheta_ref, out=ev)
+        subtract(ev, dtheta, out=ev)
         # candidate integral torque (trapezoidal rule)
         zc = self._zc
-        np.add(ev, self._ev_prev, out=zc)
-        np.multiply(zc, self._ki_half_dt, out=zc)
-        np.add(zc, self.integral, out=zc)
+        integral = self.integral
+        add(ev, self._ev_prev, out=zc)
+        multiply(zc, self._ki_half_dt, out=zc)
+        add(zc, integral, out=zc)
         # unclipped output with the candidate integral
         u = self._u
-        np.multiply(self.kv, ev, out=u)
-        np.add(u, u_ff, out=u)
-        np.add(u, zc, out=tmp)
+        multiply(self.kv, ev, out=u)
+        add(u, u_ff, out=u)
+        add(u, zc, out=tmp)
         # conditional integration: hold where |u| > limit and e_v pushes further out
         # (tmp * e_v > 0 means e_v drives the unclipped output further out, on either side)
-        hold = self._hold
+        lim, neg = self.torque_limit, self._neg_limit
         btmp = self._btmp
         tmp2 = self._tmp2
         np.abs(tmp, out=tmp2)
-        np.greater(tmp2, self.torque_limit, out=btmp)
-        if _any(btmp):                       # some joint beyond its limit: hold selectively
-            np.multiply(tmp, ev, out=tmp2)
+        np.greater(tmp2, lim, out=btmp)
+        if True in btmp.tolist():            # some joint beyond its limit: hold selectively
+            hold = self._hold
+            multiply(tmp, ev, out=tmp2)
             np.greater(tmp2, 0.0, out=hold)
             np.logical_and(hold, btmp, out=hold)
             np.logical_not(hold, out=btmp)
-            np.copyto(self.integral, zc, where=btmp)
+            np.copyto(integral, zc, where=btmp)
         else:                                # the usual case: accept the candidate
-            np.copyto(self.integral, zc)
+            integral[:] = zc
         # clipping as two ufuncs: np.clip's Python wrappers cost more than the work here
-        np.maximum(self.integral, self._neg_limit, out=self.integral)
-        np.minimum(self.integral, self.torque_limit, out=self.integral)
+        np.maximum(integral, neg, out=integral)
+        np.minimum(integral, lim, out=integral)
         # this sample's e_v becomes the stored one (swap buffers instead of copying)
         self._ev, self._ev_prev = self._ev_prev, ev
         # final output with the accepted integral, clipped
-        np.add(u, self.integral, out=u)
+        add(u, integral, out=u)
         if out is None:
             out = self._out
-        np.maximum(u, self._neg_limit, out=out)
-        np.minimum(out, self.torque_limit, out=out)
+        np.maximum(u, neg, out=out)
+        np.minimum(out, lim, out=out)
         return out
 
 

@@ -34,6 +34,7 @@ references: :meth:`prepare_trajectory` / :meth:`install_task`,
 runs the prepare steps outside the loop's lock and holds it only for the install steps. The
 prepare steps use their own pinocchio data, never the loop's.
 """
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -150,6 +151,7 @@ class ServoCore:
         self._e = np.zeros(6)
         self._sat_run = np.zeros(6, dtype=np.int64)
         self._sat = np.zeros(6, dtype=bool)
+        self._sat_any = False          # a joint saturated in the last sample (run nonzero)
         self._lim = np.zeros(6, dtype=bool)
         self._invN = 1.0 / self.N
         lo = np.asarray(params.position_lower, dtype=float)
@@ -579,6 +581,7 @@ class ServoCore:
         self.status = ''
         self.i = 0
         self._sat_run.fill(0)
+        self._sat_any = False
         self._wait_stamp = bool(wait_for_stamp)
         self._start_stamp = None
 
@@ -646,12 +649,13 @@ class ServoCore:
     def _run_sample(self, theta, dtheta, q_load):
         i = self.i
         task = self._run_task
-        u = self.controller.update(task.theta_ref[i], task.dtheta_ref[i], theta, dtheta,
-                                   task.u_ff[i], out=self._u)
+        # the rows of this sample, indexed once (each index makes a view)
+        ref, u_ff = task.theta_ref[i], task.u_ff[i]
+        u = self.controller.update(ref, task.dtheta_ref[i], theta, dtheta, u_ff, out=self._u)
         chatter = self._chatter
         if chatter is not None:
             fb = self._fb
-            np.subtract(u, task.u_ff[i], out=fb)
+            np.subtract(u, u_ff, out=fb)
             if i == 0:
                 chatter.reset(fb)
             chattering = chatter.update(fb)
@@ -666,18 +670,27 @@ class ServoCore:
             self._have_q[i] = True
         self.i = i + 1
         # safety: load-side error (from the motor side), sustained saturation, position
-        # limits; every sample, so in place on preallocated buffers and with ufunc reductions
-        # (no temporaries, none of the Python wrappers of np.max / ndarray.any)
+        # limits; every sample, so in place on preallocated buffers, and the reductions over
+        # six values in Python on a list (a numpy reduction costs more than the arithmetic)
         e = self._e
-        np.subtract(task.theta_ref[i], theta, out=e)
+        np.subtract(ref, theta, out=e)
         np.multiply(e, self._invN, out=e)
         np.abs(e, out=e)
-        err = _max(e)
+        errs = e.tolist()
+        err = max(errs)
+        total = sum(errs)
+        if total != total:                       # a NaN (which max may skip): report it
+            err = math.nan
         sat, run = self._sat, self._sat_run
         np.abs(u, out=self._qt)                  # u is clipped: at the limit = saturated
         np.greater_equal(self._qt, self.torque_limit, out=sat)
-        np.add(run, 1, out=run)
-        np.multiply(run, sat, out=run)           # consecutive saturated samples per joint
+        if True in sat.tolist():
+            np.add(run, 1, out=run)
+            np.multiply(run, sat, out=run)       # consecutive saturated samples per joint
+            self._sat_any = True
+        elif self._sat_any:                      # a run ended: all back to 0
+            run.fill(0)
+            self._sat_any = False
         beyond = q_load is not None and self._beyond_limits(q_load)
         if not err < self.abort_error:   # also catches NaN
             j = int(np.nanargmax(e)) if np.isfinite(err) else 0
@@ -686,7 +699,7 @@ class ServoCore:
         elif chattering:
             self._finish('unstable', f'aborted at {i * self.dt:.3f} s: '
                          + chatter.message(JOINT_NAMES))
-        elif _max(run) >= self.abort_sat_samples:
+        elif self._sat_any and _max(run) >= self.abort_sat_samples:
             j = int(np.argmax(run))
             self._finish('unstable', f'aborted at {i * self.dt:.3f} s: {JOINT_NAMES[j]} torque '
                          f'saturated for {self.abort_sat_samples * self.dt:g} s')
@@ -698,11 +711,13 @@ class ServoCore:
         return u
 
     def _beyond_limits(self, q_load):
+        """True when a joint of q_load is beyond its position limit (|q - mid| > half range;
+        the reduction over the six values on a list)."""
         qt = self._qt
         np.subtract(q_load, self._q_mid, out=qt)
         np.abs(qt, out=qt)
         np.subtract(qt, self._q_half, out=qt)
-        return _max(qt) > 0.0
+        return max(qt.tolist()) > 0.0
 
     def record_load(self, stamp_ns, q_load):
         """Ground truth of one sample that arrives on its own (the load joint-state topic,
