@@ -24,7 +24,18 @@ What it runs, in one go (about 2.5 minutes on the 2-core machine):
 5. the RNE feedforward of a 4,000-sample six-joint trajectory (target < 20 ms).
 Ends with the summary table. Every figure is measured in this run; nothing is hard-coded.
 
+Before/after (the loop speed of two versions of the code on the same machine load):
+``--before ROOT`` (a checkout or git worktree of an earlier commit, e.g. ``git worktree add
+--detach /tmp/flexbot-before <commit>``) runs the loop setups (``--setups``, default all four)
+alternately on that code and on this checkout's, ``--rounds`` times each, every run in a child
+process of its own whose PYTHONPATH puts ROOT's flexbot_sim, flexbot_control, flexbot_runtime
+and flexbot_description sources ahead of the installed ones (the separate processes inherit
+it); it prints every run with the load average at its start and a table of the best of each.
+No ping-pong, profile or feedforward then (they do not depend on the loop's code).
+
 Usage: scripts/bench_loop.py [--domain 91] [--iterations 2] [--pingpong-seconds 2] [--no-py-spy]
+                             [--setups direct,topics,separate,pinned]
+                             [--before ROOT [--rounds 3]]
 The figures go to stdout; the nodes' log lines go to stderr (`2>/dev/null` to drop them), among
 them a FATAL "Exception in 'subscriptions' callback" each time the benchmark ends a spin on
 purpose (StopLoop, see ComposedStack).
@@ -34,6 +45,7 @@ localhost; every subprocess runs in its own process group and is killed at the e
 import argparse
 import cProfile
 import io
+import json
 import os
 import pstats
 import shutil
@@ -588,7 +600,7 @@ def _in(*suffixes):
 GROUPS = [
     ('sim physics step (dynamics.py + pinocchio aba)', _in('flexbot_sim/dynamics.py')),
     ('sim sensors (encoders, IMU, tool pose)', lambda f, n: f.endswith('flexbot_sim/sensors.py')
-     or n == '_quat_xyzw'),
+     or 'SE3ToXYZQUAT' in n),
     ('CDR pack/unpack of the messages (cdr.py)', _in('flexbot_sim/cdr.py')),
     ('rclpy publish (DDS write; intra-process delivery)', lambda f, n: f.endswith(
         'rclpy/publisher.py') or 'publish_raw' in n),
@@ -660,7 +672,7 @@ def classify_stack(frames):
     text = ';'.join(frames)
     for label, keys in (
             ('sim physics step (dynamics.py + pinocchio)', ('dynamics.py',)),
-            ('sim sensors (encoders, IMU, tool pose)', ('sensors.py', '_quat_xyzw')),
+            ('sim sensors (encoders, IMU, tool pose)', ('sensors.py',)),
             ('CDR pack/unpack (cdr.py)', ('cdr.py',)),
             ('rclpy publish (DDS write; intra-process delivery)', ('publisher.py',)),
             ('servo core update (servo_core, cascade)', ('servo_core.py', 'cascade.py'))):
@@ -760,6 +772,95 @@ def run_feedforward(samples=4000, repeat=15):
     return float(np.median(ms))
 
 
+# ---------------------------------------------------------------------------- before/after
+SETUPS = ('direct', 'topics', 'separate', 'pinned')
+SETUP_LABEL = {'direct': 'composed, coupling direct (stack default)',
+               'topics': 'composed, coupling topics',
+               'separate': 'separate, ros2 run sim + servo, not pinned',
+               'pinned': 'separate, pinned (cpu_affinity [0] / [1])'}
+# the packages whose code makes the loop; flexbot_tuning (the harness's runner) and the
+# messages stay the installed ones
+LOOP_PACKAGES = ('flexbot_sim', 'flexbot_control', 'flexbot_runtime', 'flexbot_description')
+
+
+def code_env(root):
+    """The environment of a child that imports the loop's packages from checkout ``root``."""
+    env = dict(os.environ)
+    src = os.path.join(os.path.abspath(root), 'ros2_ws', 'src')
+    missing = [p for p in LOOP_PACKAGES if not os.path.isdir(os.path.join(src, p))]
+    if missing:
+        raise SystemExit(f'{root}: no {", ".join(missing)} under ros2_ws/src')
+    env['PYTHONPATH'] = os.pathsep.join([os.path.join(src, p) for p in LOOP_PACKAGES]
+                                        + [env.get('PYTHONPATH', '')])
+    return env
+
+
+def run_setups(setups, domain, iterations, log_dir):
+    """{setup: [samples/s per iteration]} of the chosen setups."""
+    out = {}
+    for k, setup in enumerate(SETUPS):
+        if setup not in setups:
+            continue
+        if setup in ('direct', 'topics'):
+            its = run_composed(domain + k, setup, iterations)
+            out[setup] = [it['samples'] / it['wall'] for it in its if 'samples' in it]
+        else:
+            its = run_separate(domain + k, iterations, log_dir, pinned=setup == 'pinned')
+            out[setup] = [it['status_samples_per_s'] for it in its
+                          if 'status_samples_per_s' in it]
+    return out
+
+
+def compare(args, setups):
+    """--before: the setups on ROOT's code and on this checkout's, alternately."""
+    me = ROOT
+    runs = {'before': [], 'after': []}
+    log(f'bench_loop --before: {os.cpu_count()} CPUs; setups {", ".join(setups)}; '
+        f'{args.rounds} rounds of (before = {args.before}, after = {me}), '
+        f'{args.iterations} iteration(s) of the 10 s task per setup and run')
+    for r in range(args.rounds):
+        for j, (tag, root) in enumerate((('before', args.before), ('after', me))):
+            la = os.getloadavg()
+            cmd = [sys.executable, os.path.abspath(__file__), '--child-json',
+                   '--setups', ','.join(setups), '--iterations', str(args.iterations),
+                   '--domain', str(args.domain + 4 * j)]
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, env=code_env(root), capture_output=True, text=True,
+                                  timeout=1800)
+            lines = [x for x in proc.stdout.splitlines() if x.startswith('{')]
+            if proc.returncode != 0 or not lines:
+                log(f'  round {r + 1} {tag}: FAILED (exit {proc.returncode}): '
+                    f'{(proc.stdout + proc.stderr)[-1500:]}')
+                continue
+            res = json.loads(lines[-1])
+            res['load'] = la[0]
+            runs[tag].append(res)
+            log(f'  round {r + 1} {tag:6s} (code {res["code"]}): load average {la[0]:.2f} at start; '
+                + '; '.join(f'{s} ' + ', '.join(f'{v / RATE:.2f}x' for v in res['rates'][s])
+                            for s in setups if s in res['rates'])
+                + f' ({time.perf_counter() - t0:.0f} s)')
+    loads = [x['load'] for v in runs.values() for x in v]
+    log(f'\nSUMMARY before/after (best samples/s of each setup over the {args.rounds} '
+        'interleaved rounds; us per sample = 1e6 / samples/s, everything in the loop: sim step, '
+        'IMU, servo update, publishing, executor)'
+        + (f'; load average {min(loads):.2f}-{max(loads):.2f} at the runs\' starts'
+           if loads else ''))
+    log('| setup | before: samples/s, us/sample, RTF | after: samples/s, us/sample, RTF | '
+        'after / before | target |')
+    log('|---|---|---|---|---|')
+    for s in setups:
+        vals = {}
+        for tag in ('before', 'after'):
+            v = [x for res in runs[tag] for x in res['rates'].get(s, [])]
+            vals[tag] = max(v) if v else float('nan')
+        target = TARGET['composed' if s in ('direct', 'topics') else 'separate']
+        cells = [f'{v:,.0f}, {1e6 / v:.1f} us, {v / RATE:.2f}x' for v in
+                 (vals['before'], vals['after'])]
+        log(f'| {SETUP_LABEL[s]} | {cells[0]} | {cells[1]} | '
+            f'{vals["after"] / vals["before"]:.2f} | >= {target:g}x '
+            f'({"met" if vals["after"] / RATE >= target else "NOT met"}) |')
+
+
 # ---------------------------------------------------------------------------- main
 def best_rate(its, key):
     vals = [it[key] / it['wall'] if key == 'samples' else it[key] for it in its if key in it]
@@ -780,9 +881,29 @@ def main():
                     help='iterations per setup (and rounds of the ping-pongs)')
     ap.add_argument('--pingpong-seconds', type=float, default=2.0)
     ap.add_argument('--no-py-spy', action='store_true', help='skip the native py-spy profile')
+    ap.add_argument('--setups', default=','.join(SETUPS),
+                    help=f'with --before: comma list of the loop setups to compare, of '
+                    f'{", ".join(SETUPS)} (without it every setup runs)')
+    ap.add_argument('--before', metavar='ROOT', help='compare with the code of checkout ROOT '
+                    '(interleaved runs, see the module docstring)')
+    ap.add_argument('--rounds', type=int, default=3, help='with --before: runs of each version')
+    ap.add_argument('--child-json', action='store_true', help=argparse.SUPPRESS)
     args = ap.parse_args()
+    setups = [x for x in args.setups.split(',') if x]
+    bad = [x for x in setups if x not in SETUPS]
+    if bad or not setups:
+        ap.error(f'--setups: unknown {bad}; valid: {", ".join(SETUPS)}')
+    if args.before:
+        return compare(args, setups)
     t_start = time.perf_counter()
     log_dir = tempfile.mkdtemp(prefix='bench_loop_')
+    if args.child_json:                  # a run of compare(): the rates alone, as JSON
+        import flexbot_sim
+        rates = run_setups(setups, args.domain, args.iterations, log_dir)
+        shutil.rmtree(log_dir, ignore_errors=True)
+        print(json.dumps({'rates': rates, 'code': os.path.dirname(os.path.dirname(
+            os.path.abspath(flexbot_sim.__file__)))}), flush=True)
+        return
     la = os.getloadavg()
     log(f'bench_loop: {os.cpu_count()} CPUs, load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} '
         f'at start (the machine is shared); logs in {log_dir}')

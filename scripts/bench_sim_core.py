@@ -7,16 +7,48 @@ frame queries per sample for the IMU and the tool pose), the cost of a sensor sa
 pure-core real-time factor (simulated seconds per wall second) with a constant command.  Each
 figure is the best of several repeats (the machine is shared; the best is the least disturbed).
 
-Usage: python scripts/bench_sim_core.py [--seconds 5] [--repeats 5]
+Before/after: ``--before ROOT`` (a checkout or git worktree of an earlier commit, e.g.
+``git worktree add --detach /tmp/flexbot-before HEAD~3``) runs this benchmark alternately on
+that code and on this checkout's, ``--rounds`` times each in child processes, and prints both
+side by side with the load average of each run (interleaved, so both see the same machine).
+``--root ROOT`` (used by those children) times the code of ROOT instead of this checkout's.
+
+Usage: python scripts/bench_sim_core.py [--seconds 5] [--repeats 5] [--before ROOT [--rounds 3]]
 """
 import argparse
+import json
 import os
+import subprocess
 import sys
 import time
 import timeit
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'ros2_ws', 'src', 'flexbot_sim'))
+CODE_PACKAGES = ('flexbot_sim', 'flexbot_description', 'flexbot_runtime', 'flexbot_control',
+                 'flexbot_tuning')
+
+
+def code_env(root):
+    """The environment of a child process that imports the packages of checkout ``root``
+    (their source trees ahead of the installed ones on PYTHONPATH)."""
+    env = dict(os.environ)
+    src = os.path.join(os.path.abspath(root), 'ros2_ws', 'src')
+    paths = [os.path.join(src, p) for p in CODE_PACKAGES if os.path.isdir(os.path.join(src, p))]
+    env['PYTHONPATH'] = os.pathsep.join(paths + [env.get('PYTHONPATH', '')])
+    return env
+
+
+def _root_arg(argv):
+    for i, a in enumerate(argv):
+        if a == '--root' and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith('--root='):
+            return a.split('=', 1)[1]
+    return os.path.dirname(HERE)
+
+
+sys.path.insert(0, os.path.join(os.path.abspath(_root_arg(sys.argv)), 'ros2_ws', 'src',
+                                'flexbot_sim'))
 
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402,F401 - used by the timed statements
@@ -32,11 +64,55 @@ def per_call_us(stmt, env, number=20000, repeats=5):
     return min(timeit.repeat(stmt, globals=env, number=number, repeat=repeats)) / number * 1e6
 
 
+def compare(args):
+    """--before: this benchmark on ROOT's code and on this checkout's, alternately."""
+    me = os.path.dirname(HERE)
+    runs = {'before': [], 'after': []}
+    for r in range(args.rounds):
+        for tag, root in (('before', args.before), ('after', me)):
+            la = os.getloadavg()[0]
+            out = subprocess.run([sys.executable, os.path.abspath(__file__), '--root', root,
+                                  '--json', '--seconds', str(args.seconds), '--repeats',
+                                  str(args.repeats)], env=code_env(root), check=True,
+                                 capture_output=True, text=True).stdout
+            res = json.loads(out.strip().splitlines()[-1])
+            res['load'] = la
+            runs[tag].append(res)
+            print(f'round {r + 1} {tag:6s} ({root}): physics step {res["step_us"]:.1f} us, '
+                  f'sensor read {res["sensor_us"]:.1f} us, aba {res["aba_us"]:.2f} us per call '
+                  f'(load average {la:.2f} at start)', flush=True)
+    keys = (('step_us', 'physics step per 0.5 ms sample (with the drive)'),
+            ('bare_us', 'physics step without the drive (drive=False)'),
+            ('sensor_us', 'sensor read (SensorSuite.read)'),
+            ('aba_us', 'pinocchio aba per call'))
+    print(f'\nbest of {args.rounds} interleaved rounds, us (before = {args.before}, after = '
+          f'{me}); load average {min(x["load"] for v in runs.values() for x in v):.2f}-'
+          f'{max(x["load"] for v in runs.values() for x in v):.2f}')
+    print('| per sample | before | after | after / before |')
+    print('|---|---|---|---|')
+    for k, label in keys:
+        b = min(x[k] for x in runs['before'])
+        a = min(x[k] for x in runs['after'])
+        print(f'| {label} | {b:.1f} | {a:.1f} | {a / b:.2f} |')
+    b = min(x['step_us'] + x['sensor_us'] for x in runs['before'])
+    a = min(x['step_us'] + x['sensor_us'] for x in runs['after'])
+    print(f'| physics + sensors | {b:.1f} | {a:.1f} | {a / b:.2f} |')
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seconds', type=float, default=5.0, help='simulated seconds per repeat')
     ap.add_argument('--repeats', type=int, default=5)
+    ap.add_argument('--before', metavar='ROOT', help='also run the code of checkout ROOT, '
+                    'interleaved, and print both')
+    ap.add_argument('--rounds', type=int, default=3, help='with --before: runs of each')
+    ap.add_argument('--root', metavar='ROOT', help='time the code of checkout ROOT')
+    ap.add_argument('--json', action='store_true', help='print one JSON line of the figures')
     args = ap.parse_args()
+    if args.before:
+        return compare(args)
+    if args.json:
+        sys.stdout = open(os.devnull, 'w')       # the tables; the figures go to the real stdout
 
     params = load_robot_params()
     robot = FlexibleJointRobot(params, q0=params.posture('identification'))
@@ -125,6 +201,9 @@ def main():
     print(f'pure-core real-time factor, constant command (physics only): '
           f'{DT / (best / n_steps):.1f}x  ({args.seconds:g} s simulated in {best:.3f} s)')
     print(f'with the sensor read every step: {DT / (best / n_steps + best_s / 2000):.1f}x')
+    if args.json:
+        print(json.dumps({'step_us': step_us, 'bare_us': bare_us, 'sensor_us': sensor_us,
+                          'aba_us': aba_us, 'substeps': robot.substeps}), file=sys.__stdout__)
 
 
 if __name__ == '__main__':
