@@ -11,7 +11,9 @@ little endian) and has
 * ``encode(sec, nanosec, <fields>)``: writes the stamp and the given arrays into that buffer
   in place (no allocation) and returns the buffer, a ``bytearray`` that the next encode
   overwrites: hand it to a publisher at once (:class:`flexbot_runtime.sample_publisher.
-  SamplePublisher` takes it as it is), ``bytes(...)`` to keep it;
+  SamplePublisher` takes it as it is), ``bytes(...)`` to keep it; ``pack_stamp(sec,
+  nanosec)`` writes the stamp alone (the fields already written into the views), after which
+  ``codec.buf`` is the message;
 * ``decode(data)``: the message's values as a named tuple of new arrays (fields in the codec's
   joint order); ``decoder(...)`` (JointState, MotorCommand): the per-sample form, a function
   ``decode(data) -> (sec, nanosec)`` that writes into arrays given once.
@@ -100,6 +102,9 @@ class _Codec:
         self.size = t.size
         self._stamp_off = t.offset(self.stamp_path + '.sec')
         self._pack_stamp = t.stamp_packer(self.stamp_path)
+        # the stamp alone into the buffer: the per-sample form where the fields were computed
+        # into the views (then hand ``codec.buf`` to the publisher)
+        self.pack_stamp = self._pack_stamp
         self._spans = ()                  # (offset, bytes) that must equal the template's
 
     def _fixed_span(self, start, end):

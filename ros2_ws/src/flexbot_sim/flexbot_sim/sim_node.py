@@ -224,31 +224,46 @@ class SimNode(Node):
         Order: the encoders first (a servo's cue to answer, in lockstep), then the ground truth,
         the IMU and /clock, which the sim packs and sends while a separate servo process
         answers on the other core (the servo records the ground truth by its stamp).
-        Hot path (once per sample): the encoders read into the message's own fields, the tool
-        pose comes from the IMU's kinematics in one pinocchio call."""
+        Hot path (once per sample): every field is written into its message's buffer in place
+        (the encoders read straight into theirs; flexbot_runtime.codecs views), the stamp
+        packed, the buffer sent; the tool pose comes from the IMU's kinematics in one
+        pinocchio call."""
         self._stamp = sec, nsec = divmod(self.k * self.dt_ns, 1_000_000_000)   # stamp_of(k)
         r = self.robot
         pos, vel = self.encoders.read(r.theta, self.dt)     # into c_enc.position, .velocity
         self._enc_pos, self._enc_vel = pos, vel
-        self.p_enc.publish(self.c_enc.encode(sec, nsec, effort=r.tau_applied))
+        c = self.c_enc
+        c.effort[:] = r.tau_applied
+        c.pack_stamp(sec, nsec)
+        self.p_enc.publish(c.buf)
         self.last_sample_wall = time.monotonic()
         self.awaiting = True
         truth = self.pub_truth
         if truth:
             c = self.c_load
             np.multiply(r.tau_applied, self._gear_ratio, out=c.effort)   # load side
-            self.p_load.publish(c.encode(sec, nsec, r.q, r.dq))
+            c.position[:] = r.q
+            c.velocity[:] = r.dq
+            c.pack_stamp(sec, nsec)
+            self.p_load.publish(c.buf)
         if self.pub_imu or truth:
             gyro, acc = self.imu.read(r.q, r.dq, r.ddq)
             if self.pub_imu:
-                self.p_imu.publish(self.c_imu.encode(sec, nsec, gyro, acc))
+                c = self.c_imu
+                c.angular_velocity[:] = gyro
+                c.linear_acceleration[:] = acc
+                c.pack_stamp(sec, nsec)
+                self.p_imu.publish(c.buf)
             if truth:
                 # tool0 from the IMU's kinematics: position and quaternion (x y z w) at once
                 c = self.c_pose
                 c.pose[:] = pin.SE3ToXYZQUAT(self.imu.placement)
-                self.p_pose.publish(c.encode(sec, nsec))
+                c.pack_stamp(sec, nsec)
+                self.p_pose.publish(c.buf)
         if self.pub_clock:
-            self.p_clock.publish(self.c_clock.encode(sec, nsec))
+            c = self.c_clock
+            c.pack_stamp(sec, nsec)
+            self.p_clock.publish(c.buf)
 
     def advance(self):
         """Step the physics one sample with the applied command, then publish the new sample."""
