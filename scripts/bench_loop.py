@@ -27,10 +27,11 @@ Ends with the summary table. Every figure is measured in this run; nothing is ha
 Before/after (the loop speed of two versions of the code on the same machine load):
 ``--before ROOT`` (a checkout or git worktree of an earlier commit, e.g. ``git worktree add
 --detach /tmp/flexbot-before <commit>``) runs the loop setups (``--setups``, default all four)
-alternately on that code and on this checkout's, ``--rounds`` times each, every run in a child
-process of its own whose PYTHONPATH puts ROOT's flexbot_sim, flexbot_control, flexbot_runtime
-and flexbot_description sources ahead of the installed ones (the separate processes inherit
-it); it prints every run with the load average at its start and a table of the best of each.
+alternately on that code and on the code of the checkout this script is in, ``--rounds`` times
+each, every run in a child process of its own whose PYTHONPATH puts that checkout's
+flexbot_sim, flexbot_control, flexbot_runtime and flexbot_description sources ahead of the
+installed ones (the separate processes inherit it; so a script run from a worktree of a commit
+measures that commit); it prints every run with the load average at its start and a table of the best of each.
 No ping-pong, profile or feedforward then (they do not depend on the loop's code).
 
 Usage: scripts/bench_loop.py [--domain 91] [--iterations 2] [--pingpong-seconds 2] [--no-py-spy]
