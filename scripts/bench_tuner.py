@@ -13,7 +13,7 @@
    check, per iteration.
 The machine's load average is printed with the figures (2 shared CPUs: figures move with it).
 
-Usage: scripts/bench_tuner.py [--iterations 65] [--skip-stack]
+Usage: scripts/bench_tuner.py [--iterations 65] [--skip-stack] [--domain N]
 """
 import argparse
 import os
@@ -71,6 +71,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--iterations', type=int, default=65)
     ap.add_argument('--skip-stack', action='store_true')
+    ap.add_argument('--domain', type=int, default=None,
+                    help='ROS domain of the stack (default: a random one in 30-89)')
     a = ap.parse_args()
     print(f'# bench_tuner ({load_average()} at the start)')
     t = core_only(a.iterations) * 1e3
@@ -81,7 +83,7 @@ def main():
         return
     from flexbot_msgs.action import Tune
     from flexbot_msgs.msg import JointGains
-    g = TuningGraph(None, {'output_dir': ''})
+    g = TuningGraph(a.domain, {'output_dir': ''})
     try:
         goal = Tune.Goal(joints=['joint_1'], task='arc:joint_1', iterations=a.iterations,
                          apply_final=False)
