@@ -28,14 +28,15 @@ def bench_modification(repeats=50):
         modify_reference(m, q, 5e-4, dq, ddq)
         times.append(time.perf_counter() - t0)
     cold = []
-    for i in range(5):                              # a new model each time: cont2discrete too
+    for i in range(repeats):                        # a new model each time: its discretisation
         mi = SingleMass(17.12, 1.31e5 + i, 380.0, 145.0)
         t0 = time.perf_counter()
         modify_reference(mi, q, 5e-4, dq, ddq)
         cold.append(time.perf_counter() - t0)
     print(f'trajectory modification, {q.size} samples: median {1e3 * np.median(times):.2f} ms, '
-          f'best {1e3 * min(times):.2f} ms (cached model); with a new model (cont2discrete) '
-          f'median {1e3 * np.median(cold):.2f} ms  [target < 10 ms]')
+          f'best {1e3 * min(times):.2f} ms (cached model); with a new model (discretised too) '
+          f'median {1e3 * np.median(cold):.2f} ms, max {1e3 * max(cold):.2f} ms  '
+          f'[target < 10 ms]; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs')
 
 
 def bench_ilc(iterations):

@@ -18,7 +18,8 @@ of two peaks one period apart is e^{zeta omega_n T_d} whatever the phase).
 
 Choices (DESIGN.md sec 8 leaves them open):
 
-* Discretisation: zero-order hold of G (``scipy.signal.cont2discrete``), exact at the samples for
+* Discretisation: zero-order hold of G (in closed form from the partial fractions of G(s)/s,
+  checked against ``scipy.signal.cont2discrete`` in the tests), exact at the samples for
   a motor position held between samples.  The servo's motor moves continuously; for a smooth
   reference the ZOH model lags the continuous one by about dt/2 (at 2 kHz and the step task's
   1.25 rad/s peak load velocity: ~3e-4 rad at the peak of the move, nothing at rest).  ZOH is
@@ -171,13 +172,50 @@ def _dt(dt) -> float:
 HOLDS = ('zoh', 'foh')
 
 
+def _zoh_closed_form(m: SingleMass, dt: float):
+    """ZOH of G(s) = (d s + k) / (N (J s^2 + d s + k)) in closed form: G(z) = (1 - z^-1)
+    Z{G(s)/s} with G(s)/s = A0/s + sum_i A_i/(s - p_i), A0 = 1/N, A_i = (d p_i + k) /
+    (N J p_i (p_i - p_j)), r_i = exp(p_i dt).  None for (nearly) repeated poles (critical
+    damping), where cont2discrete is used.  Why: scipy's cont2discrete costs ~0.15 ms, and
+    ~10-60 ms when LAPACK's threads compete on a loaded machine (the bench's "new model"
+    figure); this is a few microseconds of scalar arithmetic."""
+    J, d, k, N = m.Jl, m.dj, m.kj, m.N
+    disc = complex(d * d - 4.0 * J * k)
+    p1 = (-d + disc ** 0.5) / (2.0 * J)
+    p2 = (-d - disc ** 0.5) / (2.0 * J)
+    if abs(p1 - p2) < 1e-6 * abs(p1):
+        return None
+    A1 = (d * p1 + k) / (N * J * p1 * (p1 - p2))
+    A2 = (d * p2 + k) / (N * J * p2 * (p2 - p1))
+    r1, r2 = np.exp(p1 * dt), np.exp(p2 * dt)
+    a = np.array([1.0, -(r1 + r2).real, (r1 * r2).real])
+    c = A1 * r2 + A2 * r1
+    b = a / N + np.array([(A1 + A2).real, (-c - A1 - A2).real, c.real])
+    b[0] = 0.0                         # A0 + A1 + A2 = 0: G is strictly proper (round-off)
+    return b, a
+
+
+def _foh_first_order(c: float, alpha: float, dt: float):
+    """FOH of c / (s + alpha) in closed form: ((z - 1)^2 / (T z)) Z{H(s)/s^2} =
+    c / (alpha^2 T) [(alpha T + r - 1) + (1 - r - alpha T r) z^-1] / (1 - r z^-1),
+    r = exp(-alpha T)."""
+    aT = alpha * dt
+    r = np.exp(-aT)
+    g = c / (alpha * aT)
+    return np.array([g * (aT + r - 1.0), g * (1.0 - r - aT * r)]), np.array([1.0, -r])
+
+
 @lru_cache(maxsize=64)
 def _discrete(m: SingleMass, dt: float, hold: str):
-    num, den = m.tf()
-    b, a, _ = cont2discrete((num, den), dt, method=hold)
-    b = np.asarray(b, dtype=float).ravel()
-    a = np.asarray(a, dtype=float).ravel()
-    b[np.abs(b) < 1e-14 * np.max(np.abs(b))] = 0.0     # cont2discrete leaves ~1e-20 for b[0]
+    cf = _zoh_closed_form(m, dt) if hold == 'zoh' else None
+    if cf is not None:
+        b, a = cf
+    else:
+        num, den = m.tf()
+        b, a, _ = cont2discrete((num, den), dt, method=hold)
+        b = np.asarray(b, dtype=float).ravel()
+        a = np.asarray(a, dtype=float).ravel()
+        b[np.abs(b) < 1e-14 * np.max(np.abs(b))] = 0.0   # cont2discrete leaves ~1e-20 for b[0]
     b.flags.writeable = False
     a.flags.writeable = False
     return b, a
@@ -368,10 +406,9 @@ def direct_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
 
 @lru_cache(maxsize=64)
 def _inverse_ode(m: SingleMass, dt: float):
-    """FOH discretisation of 1 / ((d_j/N) s + k_j/N): exact for a right-hand side linear
-    between samples."""
-    b, a, _ = cont2discrete(([1.0], [m.dj / m.N, m.kj / m.N]), dt, method='foh')
-    return np.ravel(b), np.ravel(a)
+    """FOH discretisation of 1 / ((d_j/N) s + k_j/N) = (N/d_j) / (s + k_j/d_j): exact for a
+    right-hand side linear between samples (closed form, :func:`_foh_first_order`)."""
+    return _foh_first_order(m.N / m.dj, m.kj / m.dj, dt)
 
 
 @dataclass

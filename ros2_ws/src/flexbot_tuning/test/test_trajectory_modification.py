@@ -27,6 +27,21 @@ def min_jerk_step(n=5000, amp=0.2, rise=0.3, hold=1.0, q0=0.1):
     return t, q, dq, ddq
 
 
+@pytest.mark.parametrize('m', [M, SingleMass(17.1, 1.25e5, 538.0, 145.0),
+                               SingleMass(9.2, 3.26e4, 1e4, 137.0)],       # overdamped
+                         ids=['j1', 'j1_identified', 'overdamped'])
+def test_closed_form_discretisations_equal_scipy(m):
+    from flexbot_tuning.trajectory_modification import _discrete, _inverse_ode
+    b, a, _ = cont2discrete(m.tf(), DT, method='zoh')
+    b, a = np.ravel(b), np.ravel(a)
+    bz, az = _discrete(m, DT, 'zoh')
+    assert np.allclose(az, a, rtol=0, atol=1e-12) and bz[0] == 0.0
+    assert np.allclose(bz, b, rtol=1e-9, atol=1e-12 * np.max(np.abs(b)))
+    b, a, _ = cont2discrete(([1.0], [m.dj / m.N, m.kj / m.N]), DT, method='foh')
+    bf, af = _inverse_ode(m, DT)
+    assert np.allclose(bf, np.ravel(b), rtol=1e-9) and np.allclose(af, np.ravel(a), rtol=1e-12)
+
+
 def test_discrete_step_matches_closed_form_of_eq_5_8():
     # ZOH is exact for a step: the sampled response equals the closed form at every sample
     t = np.arange(4000) * DT
