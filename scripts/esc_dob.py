@@ -18,8 +18,11 @@ refused outright, the barrier's share of the cost at the start and at the end, t
 the wall time; writes <out>/esc_dob.json (everything per iteration) and <out>/esc_dob.png
 (cost vs iteration for both, performance dashed; gains vs iteration).
 
+``--alpha-0`` (default 0.5, the paper's) and ``--max-relative-step`` (the tuner's cap per
+update, default 0.1) make a stress variant: larger steps that reach the limits of the gains.
+
 Usage: scripts/esc_dob.py [--iterations 65] [--joint joint_4] [--out out/esc_dob]
-       [--order pid dob] [--domain 141]
+       [--order pid dob] [--domain 141] [--alpha-0 0.5] [--max-relative-step 0.1]
 """
 import argparse
 import json
@@ -147,6 +150,10 @@ def main():
     ap.add_argument('--order', nargs='+', default=['pid', 'dob'], choices=['pid', 'dob'])
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS_DOMAIN_ID of the stack (default: a random one)')
+    ap.add_argument('--alpha-0', type=float, default=0.5,
+                    help='initial step size alpha_0 of eq 3.16 (the paper: 0.5)')
+    ap.add_argument('--max-relative-step', type=float, default=0.1,
+                    help="the tuner's cap on a gain's relative change per update (check [2])")
     a = ap.parse_args()
     if len(set(a.order)) != len(a.order):
         ap.error('--order names a mode twice')
@@ -157,13 +164,15 @@ def main():
     x1 = [T31_INITIAL[k][j] for k in ('kp', 'kv', 'ki')]
     os.makedirs(a.out, exist_ok=True)
     print(f'# ESC on {a.joint} (arc:{a.joint}, {a.iterations} iterations, start = Table 3.1 '
-          f'{x1}): plain PID vs C_t in the DOB ({load_average()} at the start)', flush=True)
-    g = TuningGraph(a.domain, {'output_dir': a.out}, log_path=os.path.join(a.out, 'stack.log'))
+          f'{x1}, alpha_0 {a.alpha_0:g}, step cap {a.max_relative_step:g}): plain PID vs C_t '
+          f'in the DOB ({load_average()} at the start)', flush=True)
+    g = TuningGraph(a.domain, {'output_dir': a.out, 'max_relative_step': a.max_relative_step},
+                    log_path=os.path.join(a.out, 'stack.log'))
     runs = []
     try:
         for mode in a.order:
             goal = Tune.Goal(joints=[a.joint], task=f'arc:{a.joint}', iterations=a.iterations,
-                             apply_final=False, mode=mode)
+                             apply_final=False, mode=mode, alpha_0=a.alpha_0)
             goal.initial_gains = [JointGains(name=a.joint, kp=x1[0], kv=x1[1], ki=x1[2])]
             t0 = time.perf_counter()
             r, _ = g.tune(goal, progress(mode))
@@ -201,6 +210,7 @@ def main():
                   ' (< 1: every iteration inside the guarantee)')
     out_json = os.path.join(a.out, 'esc_dob.json')
     meta = {'joint': a.joint, 'task': f'arc:{a.joint}', 'iterations': a.iterations,
+            'alpha_0': a.alpha_0, 'max_relative_step': a.max_relative_step,
             'initial_gains': x1, 'load_average_end': load_average(), 'runs': runs}
     with open(out_json, 'w') as f:
         json.dump(meta, f, indent=1, allow_nan=True)
