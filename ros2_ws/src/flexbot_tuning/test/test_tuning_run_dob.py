@@ -22,7 +22,8 @@ class FakeDobServo:
     bowl in C_t (dob) or the cascade (pid) around ``opt``."""
 
     def __init__(self, opt=(24.0, 0.07, 0.24), mode='pid', cascade=(15.0, 0.05, 0.1),
-                 ct=None):
+                 ct=None, restart_at=None):
+        self.restart_at = restart_at
         self.cascade = {f'joint_{i}': (10.0, 0.2, 0.1) for i in range(1, 7)}
         self.cascade['joint_4'] = cascade
         self.ct = None
@@ -60,6 +61,12 @@ class FakeDobServo:
         return True, f'mode {mode}'
 
     def run_iteration(self, return_signals=False):
+        if self.restart_at is not None and len(self.runs) == self.restart_at:
+            self.restart_at = None          # a restarted servo: preset gains, pid, no task
+            self.cascade['joint_4'] = (15.0, 0.05, 0.1)
+            self.mode, self.ct, self.task = 'pid', None, None
+        if self.task is None:
+            return T.IterationData('', 'no task loaded', not_run=True)
         g = np.array((self.ct if self.mode == 'dob' else self.cascade)['joint_4'])
         self.runs.append((self.mode, self.cascade['joint_4'], tuple(g)))
         c = 200.0 * (1.0 + 2.0 * np.sum(((g - self.opt) / np.array(C4)) ** 2))
@@ -173,3 +180,11 @@ def test_a_cost_that_pulls_kv_t_below_eq_4_8s_bound_is_held_off_by_the_barrier()
     assert s.history[-1].barrier > 1.5 * s.history[0].barrier
     refused_runs = [h for h in s.history if h.status == 'refused']
     assert s.refused_steps == sum(max(h.step_exponent, 0) for h in s.history) + len(refused_runs)
+
+
+def test_a_servo_that_restarts_gets_c_dob_and_c_t_again():
+    servo = FakeDobServo(restart_at=7)
+    run, s = run_all(cfg(iterations=14), servo)
+    assert s.success and len(servo.runs) == 14 and s.non_ok_iterations == 0
+    assert all(m == 'dob' and casc == C4 for m, casc, _ in servo.runs)
+    np.testing.assert_allclose([r[2] for r in servo.runs], [h.gains for h in s.history])
