@@ -33,6 +33,9 @@ def main():
     ap.add_argument('--methods', nargs='+', default=['esc', 'tpe', 'cmaes', 'nm', 'spsa'])
     ap.add_argument('--out', default='out/compare_tuners')
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--domain', type=int, default=None,
+                    help='ROS domain of the stack (default: a random one; scripts/reproduce '
+                    'gives each job its own)')
     a = ap.parse_args()
     import numpy as np
     from flexbot_msgs.action import Tune
@@ -45,7 +48,7 @@ def main():
     os.makedirs(a.out, exist_ok=True)
     print(f'# {name}: ESC vs black-box, {a.iterations} iterations each, start {x1.tolist()} '
           f'({load_average()} at the start)', flush=True)
-    g = TuningGraph(None, {'output_dir': a.out}, log_path=os.path.join(a.out, 'stack.log'))
+    g = TuningGraph(a.domain, {'output_dir': a.out}, log_path=os.path.join(a.out, 'stack.log'))
     rows = []
     try:
         gear = [g.tuner.model(name).N]

@@ -140,6 +140,9 @@ def main():
     ap.add_argument('--sbs', type=float, nargs='*', default=None,
                     help='sine-by-sine frequencies [Hz] (default 12 from 2 to 20 Hz)')
     ap.add_argument('--no-figures', action='store_true')
+    ap.add_argument('--fig-dir', default=FIG_DIR, help='where the figures go (docs/figures)')
+    ap.add_argument('--record-dir', default='/tmp/flexbot_identification',
+                    help="the identifier's record_dir")
     a = ap.parse_args()
     from flexbot_description.linearize import antiresonance_resonance
     from flexbot_tuning import identification_plots as ip
@@ -147,7 +150,7 @@ def main():
     rows, frf_keep = [], {}
     t_all = time.monotonic()
     for seed in a.seeds:
-        st = IdentificationStack(seed)
+        st = IdentificationStack(seed, record_dir=a.record_dir)
         try:
             for jn in a.joints:
                 j = jn - 1
@@ -242,7 +245,7 @@ def main():
               f'{spread([100 * (x / truth.dj - 1) for x in di])} |')
     if a.no_figures:
         return
-    os.makedirs(FIG_DIR, exist_ok=True)
+    os.makedirs(a.fig_dir, exist_ok=True)
     written = []
     for jn in a.joints:
         truth, nom = models(jn - 1)
@@ -269,13 +272,13 @@ def main():
                 ms.insert(0, ('fit eq 3.17 (sweep)',
                               lambda f, J=J, D=D: 1 / (2j * np.pi * np.asarray(f) * J + D),
                               'k-'))
-        written.append(ip.bode(os.path.join(FIG_DIR, f'identification_j{jn}.png'),
+        written.append(ip.bode(os.path.join(a.fig_dir, f'identification_j{jn}.png'),
                                f'J{jn}: u -> dtheta_m (Fig 2.{8 + jn} shape)', pts, ms,
                                f_range=(1.0, 100.0)))
         if jn >= 4 and rs is not None and rs.success:
             J, D = vals['J'], vals['D']
             written.append(ip.bode(
-                os.path.join(FIG_DIR, f'identification_wrist_j{jn}.png'),
+                os.path.join(a.fig_dir, f'identification_wrist_j{jn}.png'),
                 f'J{jn}: measured vs first-order 1/(J s + D) (Fig 3.{2 + jn} shape)',
                 [('sweep', rs.frequencies, complex_ol(rs), 'o')],
                 [('1/(J s + D), fitted 1-8 Hz',

@@ -25,7 +25,8 @@ def compose():
     from flexbot_tuning.shaper_node import ServicePort
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=random.randint(120, 200))
+    env = os.environ.get('ROS_DOMAIN_ID', '')       # scripts/reproduce gives each job its own
+    rclpy.init(context=ctx, domain_id=int(env) if env.isdigit() else random.randint(120, 200))
     nodes, sup = build_stack(ctx, with_recorder=False)
     loop_exec = make_loop_executor(ctx)
     for n in nodes:
