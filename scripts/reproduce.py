@@ -2,8 +2,10 @@
 
 Each job is one of the project's table scripts (identification_table, table_3_1,
 compare_tuners, dob_range, stable_ranges, shaping_table) for one joint or case, run as its own
-process tree on a ROS domain of its own (``--domain`` + the job's index; the job's stack is
-told it by ROS_DOMAIN_ID / FLEXBOT_ID_DOMAIN / --domain), so ``--jobs N`` of them run at once
+process tree on a ROS domain of its own (one per job slot: the first ``--jobs`` domains from
+``--domain`` up that no demo or other reproduce holds, each held by the lock file
+/tmp/flexbot-demo-domain-<id>.lock that scripts/demo.py takes too; the job's stack is told its
+domain by ROS_DOMAIN_ID / FLEXBOT_ID_DOMAIN / --domain), so ``--jobs N`` of them run at once
 (default: one per CPU) without seeing each other; every job is deterministic for its seeds, so a
 parallel run gives the same results as a serial one (tests/test_reproduce.py checks it).
 
@@ -23,8 +25,10 @@ Per job the summary gives the peak RSS of its largest process, and for each long
 the end, the growth between them; report.json keeps the samples (decimated).
 """
 import argparse
+import fcntl
 import glob
 import json
+import queue
 import os
 import resource
 import shutil
@@ -211,7 +215,37 @@ _running_lock = threading.Lock()
 _stopping = threading.Event()
 
 
-def run_job(name, spec, job_dir, domain, quick, monitor):
+def lock_domains(first, n):
+    """The first ``n`` ROS domains from ``first`` up whose lock file
+    /tmp/flexbot-demo-domain-<id>.lock (scripts/demo.py's) nobody holds, each locked:
+    [(domain, open lock file)]; SystemExit when they run out."""
+    held, d = [], first
+    while len(held) < n:
+        if d > DOMAIN_MAX:
+            for _, fh in held:
+                fh.close()
+            raise SystemExit(f'reproduce: not {n} free ROS domains in {first}..{DOMAIN_MAX}')
+        fh = open(f'/tmp/flexbot-demo-domain-{d}.lock', 'w')
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.close()
+        else:
+            held.append((d, fh))
+        d += 1
+    return held
+
+
+def run_job(name, spec, job_dir, domains, quick, monitor):
+    """One job on a domain taken from the queue ``domains`` (given back at the end)."""
+    domain = domains.get()
+    try:
+        return _run_job(name, spec, job_dir, domain, quick, monitor)
+    finally:
+        domains.put(domain)
+
+
+def _run_job(name, spec, job_dir, domain, quick, monitor):
     os.makedirs(job_dir, exist_ok=True)
     argv = spec['argv'] + (spec['quick'] if quick else [])
     argv = [a.replace('{dir}', job_dir).replace('{domain}', str(domain)) for a in argv]
@@ -330,7 +364,8 @@ def parse_args(argv=None):
     ap.add_argument('--out', default=os.path.join(ROOT, 'out', 'reproduce'),
                     help='output folder (replaced; must be empty or a previous report)')
     ap.add_argument('--domain', type=int, default=30,
-                    help=f'ROS_DOMAIN_ID of the first job, +1 per job (<= {DOMAIN_MAX})')
+                    help='first ROS_DOMAIN_ID to use: the jobs run on the first --jobs free '
+                    f'ones from there (<= {DOMAIN_MAX})')
     return ap.parse_args(argv)
 
 
@@ -350,9 +385,11 @@ def main(argv=None):
     if args.jobs < 1:
         print('reproduce: --jobs must be >= 1', file=sys.stderr)
         return 2
-    if args.domain < 0 or args.domain + len(names) - 1 > DOMAIN_MAX:
-        print(f'reproduce: the jobs need domains {args.domain}..{args.domain + len(names) - 1}'
-              f'; --domain must leave them within 0..{DOMAIN_MAX}', file=sys.stderr)
+    slots = min(args.jobs, len(names))
+    if args.domain < 0 or args.domain + slots - 1 > DOMAIN_MAX:
+        print(f'reproduce: {slots} jobs at once need domains {args.domain}..'
+              f'{args.domain + slots - 1}; --domain must leave them within 0..{DOMAIN_MAX}',
+              file=sys.stderr)
         return 2
     out = os.path.abspath(args.out)
     if os.path.isdir(out) and os.listdir(out) and not os.path.exists(
@@ -363,18 +400,22 @@ def main(argv=None):
     if os.path.exists(out) and not os.path.isdir(out):
         print(f'reproduce: {out} is not a folder', file=sys.stderr)
         return 2
+    held = lock_domains(args.domain, slots)
+    domains = queue.Queue()
+    for d, _ in held:
+        domains.put(d)
     if os.path.isdir(out):
         shutil.rmtree(out)
     os.makedirs(out)
     t0 = time.monotonic()
     self_start = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    print(f'[reproduce] {len(names)} jobs{" (quick)" if args.quick else ""}, {args.jobs} at '
-          f'once, into {out}', flush=True)
+    print(f'[reproduce] {len(names)} jobs{" (quick)" if args.quick else ""}, {slots} at '
+          f'once on ROS domains {" ".join(str(d) for d, _ in held)}, into {out}', flush=True)
     monitor = MemoryMonitor()
     results = {}
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        futures = {pool.submit(run_job, n, all_jobs[n], os.path.join(out, n), args.domain + i,
-                               args.quick, monitor): n for i, n in enumerate(names)}
+    with ThreadPoolExecutor(max_workers=slots) as pool:
+        futures = {pool.submit(run_job, n, all_jobs[n], os.path.join(out, n), domains,
+                               args.quick, monitor): n for n in names}
         try:
             for f in futures:
                 r = f.result()
@@ -391,6 +432,8 @@ def main(argv=None):
             monitor.close()
             return 130
     monitor.close()
+    for _, fh in held:
+        fh.close()
     from flexbot_tuning.report import Section, write_report
     sections, report = [], []
     for name in names:
@@ -414,7 +457,7 @@ def main(argv=None):
                            results=res, figures=figs))
     wall = time.monotonic() - t0
     self_end = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    meta = {'jobs at once': args.jobs, 'quick': args.quick,
+    meta = {'jobs at once': slots, 'quick': args.quick,
             'wall time': f'{wall:.0f} s', 'load average at the end': ' '.join(
                 f'{x:.2f}' for x in os.getloadavg()),
             'peak RSS per job [MB]': ', '.join(

@@ -1,6 +1,7 @@
 """scripts/reproduce.py: jobs run in parallel on separate ROS domains give the results of a
 serial run (issue 15 item 2), on a small case (--quick: dob_range on J4 over Kv, the stable
 Kv range of J5), and every job's memory figures are in the report; bad options change nothing."""
+import fcntl
 import json
 import math
 import os
@@ -38,14 +39,21 @@ def _values(job):
 
 
 def test_parallel_jobs_give_the_serial_results_and_report_memory(ros_env, tmp_path):
-    domain = min(allocate_domain_id(), 98)          # the jobs take domain and domain + 1
+    domain = min(allocate_domain_id(), 96)      # the first free ones from there (two slots)
     par, ser = str(tmp_path / 'parallel'), str(tmp_path / 'serial')
     runs = {}
-    for out, jobs in ((par, '2'), (ser, '1')):
-        r = _run(['--quick', '--only', *JOBS, '--jobs', jobs, '--out', out, '--domain',
-                  str(domain)], ros_env)
-        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        runs[out] = _report(out)
+    # a demo holding the first domain (its lock file): reproduce leaves it to the demo
+    with open(f'/tmp/flexbot-demo-domain-{domain}.lock', 'w') as demo_lock:
+        try:
+            fcntl.flock(demo_lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:         # a demo holds it indeed: the same check
+            pass
+        for out, jobs in ((par, '2'), (ser, '1')):
+            r = _run(['--quick', '--only', *JOBS, '--jobs', jobs, '--out', out, '--domain',
+                      str(domain)], ros_env)
+            assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+            runs[out] = _report(out)
+            assert domain not in {j['domain'] for j in runs[out].values()}
         assert 'peak RSS' in r.stdout and 'start ->' in r.stdout, r.stdout[-2000:]
     a, b = runs[par], runs[ser]
     assert sorted(a) == sorted(b) == sorted(JOBS)
@@ -80,7 +88,7 @@ def test_bad_options_are_refused_and_change_nothing(tmp_path, ros_env):
     (keep / 'notes.txt').write_text('not a report')
     for args, msg in ((['--only', 'no_such_job'], 'unknown jobs'),
                       (['--jobs', '0'], '--jobs must be >= 1'),
-                      (['--domain', '232', '--only', *JOBS], 'domain'),
+                      (['--domain', '232', '--jobs', '2', '--only', *JOBS], 'domain'),
                       (['--out', str(keep), '--only', JOBS[1]], 'not empty')):
         r = _run(args if '--out' in args else args + ['--out', str(keep)], ros_env, 60)
         assert r.returncode == 2, (args, r.stdout, r.stderr)
