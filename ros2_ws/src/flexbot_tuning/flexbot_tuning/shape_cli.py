@@ -104,10 +104,12 @@ def main(args=None):
         print(r.message)
         if not r.success:
             return 1
-        for jn, k, d, b, a, red in zip(opts.joint, r.k_j, r.d_j, r.load_error_before,
-                                       r.load_error_after, r.reduction):
+        for jn, k, d, b, a, red, ib, ia in zip(opts.joint, r.k_j, r.d_j, r.load_error_before,
+                                               r.load_error_after, r.reduction,
+                                               r.imu_error_before, r.imu_error_after):
             print(f'{jn}: k_j {k:.5g} N m/rad, d_j {d:.5g} N m s/rad, load error 2-norm '
-                  f'{b:.4g} -> {a:.4g} rad ({-red:+.1f} %)')
+                  f'{b:.4g} -> {a:.4g} rad ({-red:+.1f} %); the IMU shows {ib:.4g} -> '
+                  f'{ia:.4g} rad (above 0.5 Hz)')
         print(f'worst window {r.worst_window_start:.2f}-{r.worst_window_end:.2f} s: '
               f'{r.worst_window_change:+.1f} %; added delay {r.added_delay * 1e3:.1f} ms')
         for p in r.plot_paths:

@@ -200,6 +200,7 @@ class Outcome:
     notes: list = field(default_factory=list)
     transient: tuple = (float('nan'), float('nan'))   # 2-norms without each window's settled error
     message: str = ''
+    stops: list = field(default_factory=list)    # [(t0, t1, before, after, change %)] at rest
     imu_error_before: np.ndarray | None = None   # per joint [rad], the IMU's view (imu_load_error)
     imu_error_after: np.ndarray | None = None
 
@@ -318,6 +319,16 @@ def task_windows(dq, joints, dt, threshold=1e-3):
     starts[0] = 0
     ends = np.r_[starts[1:], len(dq)]
     return list(zip(starts.tolist(), ends.tolist()))
+
+
+def stop_windows(dq, joints, dt, threshold=1e-3, min_length=0.1):
+    """Windows [(i0, i1)] of samples where none of ``joints`` moves (|dq| <= ``threshold``
+    rad/s) for at least ``min_length`` s: the stops of a task (the square's corners), where
+    sec 5.4 judges the residual vibration."""
+    rest = ~np.any(np.abs(np.asarray(dq)[:, joints]) > threshold, axis=1)
+    edges = np.flatnonzero(np.diff(np.r_[0, rest.astype(np.int8), 0]))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])
+            if (b - a) * dt >= min_length]
 
 
 def _check_goal(goal: Goal, ilc_needed):
@@ -637,6 +648,11 @@ class Procedure:
             wb, wa = np.linalg.norm(e0[i0:i1]), np.linalg.norm(e1[i0:i1])
             wins.append(((i0 - k0) * dt, (i1 - k0) * dt, wb, wa,
                          100.0 * (wa - wb) / wb if wb > 0 else 0.0))
+        stops = []
+        for i0, i1 in stop_windows(_pad(dqd, n), joints, dt):
+            wb, wa = np.linalg.norm(e0[i0:i1]), np.linalg.norm(e1[i0:i1])
+            stops.append(((i0 - k0) * dt, (i1 - k0) * dt, wb, wa,
+                          100.0 * (wa - wb) / wb if wb > 0 else 0.0))
         # the transient part: each window's error minus its settled value (the mean over the
         # last tenth of the window, e.g. the gravity sag tau_g / k_j at a stop, which no
         # shaping of the motion changes)
@@ -652,16 +668,21 @@ class Procedure:
                       shown, corr, pred, ilc_norms)
         out.load_error_after_own = np.linalg.norm(load_errors(after.load_ref, after)[:, joints],
                                                   axis=0)
+        out.stops = stops
         out.imu_error_before, out.imu_error_after = self.imu_errors(
             joints, models, qd, dqd, ddqd, (before, after), n)
         out.notes = list(self.notes)
         out.transient = transient
         grew = [w for w in wins if w[4] > 0]
+        sg = [w for w in stops if w[4] > 0]
         out.message = (f'{goal.method} on {", ".join(goal.joints)}: load-side error 2-norm '
                        f'{np.linalg.norm(e0):.4g} -> {np.linalg.norm(e1):.4g} rad '
                        f'({-overall:+.1f} %); {len(wins)} windows, '
                        + (f'{len(grew)} grew (worst {max(w[4] for w in grew):+.1f} %)' if grew
                           else 'none grew')
+                       + (f'; {len(stops)} stops, '
+                          + (f'{len(sg)} grew (worst {max(w[4] for w in sg):+.1f} %)' if sg
+                             else 'none grew') if stops else '')
                        + (f'; IMU (above {IMU_F_CUT:g} Hz) {np.linalg.norm(out.imu_error_before):.4g}'
                           f' -> {np.linalg.norm(out.imu_error_after):.4g} rad'
                           if np.all(np.isfinite(out.imu_error_before)) else '')

@@ -176,6 +176,9 @@ def test_windows_split_at_each_start_of_a_move():
     dq[50:60, 2] = 1.0
     assert task_windows(dq, [0, 2], 1.0) == [(0, 50), (50, 100)]
     assert task_windows(dq, [1], 1.0) == [(0, 100)]
+    from flexbot_tuning.shaping import stop_windows
+    assert stop_windows(dq, [0, 2], 1.0, min_length=5) == [(0, 10), (20, 50), (60, 100)]
+    assert stop_windows(dq, [0], 0.01, min_length=0.3) == [(20, 100)]
 
 
 def test_deflection_puts_the_motor_ahead_by_the_nominal_load_torque_over_k():
