@@ -9,8 +9,11 @@ domain by ROS_DOMAIN_ID / FLEXBOT_ID_DOMAIN / --domain), so ``--jobs N`` of them
 (default: one per CPU) without seeing each other; every job is deterministic for its seeds, so a
 parallel run gives the same results as a serial one (tests/test_reproduce.py checks it).
 
-``--quick`` shortens every job honestly (fewer iterations, seeds, grid points, a shorter
-sweep; the QUICK column of ``--list``) for a check of the whole chain, not for the numbers.
+``--quick`` shortens every job honestly (``--list`` shows what it adds: ESC 22 iterations, the
+fewest its gradient filter allows, instead of 65; one seed, a 10 s sweep and 3 sine-by-sine
+tones; dob_range on Kv only, one point per decade, no bisection or repeats; stable ranges to
+50 % instead of 10 % without the table-gain checks; 2 ILC iterations and no square) for a
+check of the whole chain, not for the numbers.
 
 Output in ``--out`` (default out/reproduce): per job a folder with stdout.txt, stderr.txt, its
 figures and, for the jobs that write one, its results as JSON; ``index.html`` (a section per
@@ -60,12 +63,12 @@ def jobs():
         j[f'table_3_1_j{k}'] = dict(
             argv=[PY, 'scripts/table_3_1.py', '--joints', str(k), '--out', '{dir}',
                   '--domain', '{domain}'],
-            quick=['--iterations', '5'], source='Table 3.1, Figs 3.9-3.14 (sec 3.7)',
+            quick=['--iterations', '22'], source='Table 3.1, Figs 3.9-3.14 (sec 3.7)',
             result=None)
     j['compare_tuners_j1'] = dict(
         argv=[PY, 'scripts/compare_tuners.py', '--joint', '1', '--out', '{dir}', '--domain',
               '{domain}'],
-        quick=['--iterations', '5'], source='sec 3.7 vs Optuna TPE, CMA-ES, Nelder-Mead, SPSA',
+        quick=['--iterations', '22'], source='sec 3.7 vs Optuna TPE, CMA-ES, Nelder-Mead, SPSA',
         result=None)
     for k in (4, 1, 6):
         j[f'table_4_1_j{k}'] = dict(
