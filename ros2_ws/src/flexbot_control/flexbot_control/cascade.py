@@ -157,9 +157,16 @@ class PPICascade:
         self._ev_prev = np.zeros(n)
         # per-sample buffers (no allocation in update)
         self._ev = np.zeros(n)
-        self._zc = np.zeros(n)
+        # [unclipped output, candidate integral] side by side: one test of both against the
+        # limit (the usual sample has neither beyond it)
+        self._tz = np.zeros(2 * n)
+        self._tmp = self._tz[:n]
+        self._zc = self._tz[n:]
+        self._tz_abs = np.zeros(2 * n)
+        self._tz_beyond = np.zeros(2 * n, dtype=bool)
+        self._lim2 = np.zeros(2 * n)
+        self._lim2[:n] = self._lim2[n:] = self.torque_limit
         self._u = np.zeros(n)
-        self._tmp = np.zeros(n)
         self._hold = np.zeros(n, dtype=bool)
         self._btmp = np.zeros(n, dtype=bool)
         self._tmp2 = np.zeros(n)
@@ -187,6 +194,7 @@ class PPICascade:
         lim = validate_torque_limit(torque_limit, self.n)
         self.torque_limit[:] = lim
         np.negative(self.torque_limit, out=self._neg_limit)
+        self._lim2[:self.n] = self._lim2[self.n:] = lim
 
     @property
     def saturated(self) -> np.ndarray:
@@ -225,9 +233,21 @@ class PPICascade:
         multiply(self.kv, ev, out=u)
         add(u, u_ff, out=u)
         add(u, zc, out=tmp)
+        lim, neg = self.torque_limit, self._neg_limit
+        # the usual sample: neither the unclipped output nor the candidate integral beyond the
+        # limit; then the clips below change nothing and the output is tmp, bit for bit
+        np.abs(self._tz, out=self._tz_abs)
+        np.greater(self._tz_abs, self._lim2, out=self._tz_beyond)
+        if True not in self._tz_beyond.tolist():
+            integral[:] = zc
+            self._ev, self._ev_prev = self._ev_prev, ev
+            u[:] = tmp                       # u + integral, as below
+            if out is None:
+                out = self._out
+            out[:] = tmp
+            return out
         # conditional integration: hold where |u| > limit and e_v pushes further out
         # (tmp * e_v > 0 means e_v drives the unclipped output further out, on either side)
-        lim, neg = self.torque_limit, self._neg_limit
         btmp = self._btmp
         tmp2 = self._tmp2
         np.abs(tmp, out=tmp2)
