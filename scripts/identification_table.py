@@ -98,11 +98,32 @@ class IdentificationStack:
 
 
 def models(j):
+    """(truth, nominal) eq 2.7 of joint index j at its identification posture (the node's
+    default: identification.default_posture, from the nominal model)."""
     from flexbot_description.linearize import two_mass_parameters
     from flexbot_description.params import load_robot_params
     from flexbot_sim.truth import load_truth_params
-    return (two_mass_parameters(load_truth_params(), j),
-            two_mass_parameters(load_robot_params(), j))
+    from flexbot_tuning.identification import default_posture
+    nominal = load_robot_params()
+    q, _ = default_posture(nominal, j)
+    return (two_mass_parameters(load_truth_params(), j, q),
+            two_mass_parameters(nominal, j, q))
+
+
+def sweep_vs_sine(r_sweep, r_sine, f_max=20.0):
+    """max |dB| and |deg| of sine by sine against the sweep (interpolated on log f) at the
+    sine-by-sine frequencies up to f_max, and the frequency of the largest dB difference."""
+    fs, ms, ps = (np.asarray(x, float) for x in (r_sweep.frequencies,
+                                                  r_sweep.open_loop_magnitude,
+                                                  r_sweep.open_loop_phase))
+    f, m, p = (np.asarray(x, float) for x in (r_sine.frequencies, r_sine.open_loop_magnitude,
+                                               r_sine.open_loop_phase))
+    k = (f <= f_max) & (f >= fs.min()) & (f <= fs.max())
+    dm = m[k] - np.interp(np.log(f[k]), np.log(fs), ms)
+    dp = (p[k] - np.degrees(np.interp(np.log(f[k]), np.log(fs), np.unwrap(np.radians(ps))))
+          + 180) % 360 - 180
+    i = int(np.argmax(np.abs(dm)))
+    return float(np.abs(dm).max()), float(np.abs(dp).max()), float(f[k][i])
 
 
 def tf_frf(tm, f):
@@ -146,7 +167,12 @@ def main():
     a = ap.parse_args()
     from flexbot_description.linearize import antiresonance_resonance
     from flexbot_tuning import identification_plots as ip
-    sbs = a.sbs or [float(f'{f:.3g}') for f in np.geomspace(2.0, 20.0, 12)]
+    def sbs_for(j):
+        # J2's modes lie at about 20 / 23 Hz at its posture: its tones reach 30 Hz
+        if a.sbs:
+            return a.sbs
+        hi, n = (30.0, 14) if j == 1 else (20.0, 12)
+        return [float(f'{f:.3g}') for f in np.geomspace(2.0, hi, n)]
     rows, frf_keep = [], {}
     t_all = time.monotonic()
     for seed in a.seeds:
@@ -165,6 +191,7 @@ def main():
                     frf_keep.setdefault((jn, 'sweep'), r)
                     print('  ' + r.message)
                     if j < 3:
+                        sbs = sbs_for(j)
                         print(f'seed {seed} {joint} sine by sine ({len(sbs)} frequencies)')
                         r, wall = st.identify(joint=joint, method='sine_by_sine',
                                               frequencies=sbs, dwell=1.0, settle=0.5)
@@ -221,6 +248,21 @@ def main():
                       f'{truth.dm:.3g} / {nom.dm:.3g} N m s/rad | first-order model within '
                       f'1 dB / 10 deg up to {vu:.3g} Hz; truth ar/r {ta:.1f}/{tr:.1f} Hz | '
                       f'{dbs} | {walls} |')
+    print('\n| joint | seed | sine by sine vs sweep below 20 Hz: max |dB| (at f) / max |deg| | '
+          'tones capped [Hz: N m] |')
+    print('|---|---|---|---|')
+    for jn in a.joints:
+        for seed in a.seeds:
+            rsw = [r for m, jj, s, r, w in rows if m == 'sweep' and jj == jn and s == seed]
+            rsb = [r for m, jj, s, r, w in rows if m == 'sine_by_sine' and jj == jn and
+                   s == seed]
+            if not (rsw and rsb and rsw[0].success and rsb[0].success):
+                continue
+            ddb, ddeg, fat = sweep_vs_sine(rsw[0], rsb[0])
+            msg = rsb[0].message
+            capped = msg.split('capped [Hz: N m]: ')[-1] if 'capped' in msg else 'none'
+            print(f'| J{jn} | {seed} | {ddb:.2f} dB (at {fat:.3g} Hz) / {ddeg:.1f} deg | '
+                  f'{capped} |')
     print('\n| joint | seeds | k_j ground truth id / truth (err %) | d_j ground truth id / truth '
           '(err %) | k_j IMU (err %) | d_j IMU (err %) |')
     print('|---|---|---|---|---|---|')
