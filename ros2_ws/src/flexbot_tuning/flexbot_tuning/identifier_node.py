@@ -297,6 +297,12 @@ class IdentifierNode(Node):
                           f'{timing["bytes"] / 1e6:.1f} MB converted in '
                           f'{timing["convert_s"]:.2f} s, estimate+fit {t_fit:.2f} s); servo '
                           f'restored{restore_msg}')
+        capped = [b for b in blocks if b.excitation is not None and
+                  b.excitation['type'] == 'sine_by_sine' and
+                  b.excitation['amplitude'] < spec.amplitude]
+        if capped:
+            result.message += ('; tones capped [Hz: N m]: ' + ', '.join(
+                f'{b.f_report:g}: {b.excitation["amplitude"]:.2f}' for b in capped))
         self.get_logger().info(result.message)
         handle.succeed()
         return result
