@@ -33,9 +33,12 @@ by their Table 2.1 loops gives the same -32 / -39 / -69 % and -4 / -6 / -21 %, s
 is the cause, not the estimator).  M23 depends on q3 alone and vanishes at q3 = -1.595 rad in
 the nominal model (coupling 0.02 at -1.6 rad; the off-diagonal terms to J1 stay below 0.03);
 there the same linear model puts the eq 2.7 fits of J2 and J3 within 0.7 % of the truth's eq
-2.7 values.  The price: J2's load inertia is 28.9 instead of 63.6 kg m^2 (its modes move from
-14.7 / 19.7 Hz to about 20 / 23 Hz, still below the wrist's), and J2's gravity torque drops
-from 417 to 272 N m (J3: 31 N m, still one-signed).  A goal may name another posture
+2.7 values (measured on the stack: J2 -0.5 / -1.9 %, k_2 -11 %, which the coupling no longer
+explains: README; J3 within 0.2 %).  The price: J2's load inertia is 28.9 instead of 63.6
+kg m^2 (its nominal modes move from 14.7 / 19.7 Hz to 21.8 / 25.4 Hz, still below the
+wrist's; J_l / (N^2 J_m) falls to 0.36, so k_2 becomes sensitive to the resonance), and J2's
+gravity torque drops from 417 to 272 N m (J3: 31 N m, still one-signed).  A goal may name
+another posture
 (parameter-file name or six angles); the servo then holds that one
 (flexbot_msgs/Excitation.posture).
 
@@ -319,14 +322,17 @@ def tone_amplitude(amplitude, f, duration, inertia, N, damping=0.0, friction=0.0
 
 def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | None = None,
                 max_excursion: float = 0.05, damping: float = 0.0, friction: float = 0.0,
-                tone_bound: float = TONE_EXCURSION) -> list:
+                tone_bound: float = TONE_EXCURSION, kp: float = 0.0, kv: float = 0.0) -> list:
     """The servo iterations of the experiment (module docstring: sweep in blocks; sine by sine:
     one iteration per frequency; step: one iteration).  A sweep block's fade lasts at least 3
     periods of its lowest frequency (a sine switched on abruptly leaves a velocity offset
     A / (J w) that a joint without position feedback, J1 in Table 2.1, integrates into a
     drift); with ``inertia`` (J_m + J_l/N^2 of the nominal model) and ``N`` a block's amplitude
-    is limited so that the free inertia's excursion A / (J w^2) at its lowest frequency stays
-    below ``max_excursion`` rad on the load side, and a tone's amplitude so that its
+    is limited so that the excursion A / |J (j w)^2 + K_v j w + K_v K_p| of the inertia in the
+    joint's own loop (``kp``, ``kv``: its Table 2.1 gains, motor side; 0 for J1 and J4-J6: the
+    free inertia A / (J w^2)) at its lowest frequency stays below ``max_excursion`` rad on the
+    load side (the loop holds J2 and J3 at the low end, where the free-inertia bound would leave
+    them a torque below their Coulomb friction), and a tone's amplitude so that its
     :func:`tone_excursion` (with the motor-side ``damping`` and Coulomb ``friction`` of the
     nominal model) stays below ``tone_bound`` rad."""
     q = [float(x) for x in spec.posture]
@@ -361,7 +367,8 @@ def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | 
         dur = math.log(fb / fa) / rate
         amp = spec.amplitude
         if inertia is not None and N is not None:
-            amp = min(amp, max_excursion * N * inertia * (2 * math.pi * fa) ** 2)
+            w = 2 * math.pi * fa
+            amp = min(amp, max_excursion * N * abs(complex(kv * kp - inertia * w ** 2, kv * w)))
         ex = dict(base, type='sweep', f_start=fa, f_end=fb, duration=dur, logarithmic=True,
                   fade=fade, amplitude=float(amp))
         out.append(Block(i + 1, n, ex, None, float(edges[i + 1]), dur))

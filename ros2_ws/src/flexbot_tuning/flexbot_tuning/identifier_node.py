@@ -198,9 +198,11 @@ class IdentifierNode(Node):
                                  cfg['fade'])
             tm = two_mass_parameters(self.params, spec.j, spec.posture, model=self.model)
             damping, friction = self._free_losses(spec.j)
+            g = identification_gains(spec.j)
             blocks = idf.plan_blocks(spec, self.dt, tm.reduced_inertia, tm.N,
                                      damping=damping, friction=friction,
-                                     tone_bound=cfg['tone_bound'])
+                                     tone_bound=cfg['tone_bound'],
+                                     kp=float(g['kp'][spec.j]), kv=float(g['kv'][spec.j]))
             if goal.plot_dir:
                 os.makedirs(goal.plot_dir, exist_ok=True)
         except (ValueError, OSError) as exc:

@@ -156,6 +156,23 @@ def test_sweep_blocks_cover_the_band_at_the_rate(params):
     assert bands[0][0] == pytest.approx(1.0, rel=0.02)
 
 
+def test_sweep_cap_counts_the_joint_loop(params):
+    """J1 (no loop in Table 2.1): the free-inertia bound A / (J w^2) on the first block; J2
+    (Kp 5, Kv 0.1): its loop holds it, the first block keeps the goal's torque."""
+    from flexbot_control.cascade import identification_gains
+    for j, capped in ((0, True), (1, False)):
+        s = idf.make_spec({'joint': f'joint_{j + 1}', 'duration': 60.0}, params, DT)
+        tm = two_mass_parameters(params, j, s.posture)
+        g = identification_gains(j)
+        b = idf.plan_blocks(s, DT, tm.reduced_inertia, tm.N, kp=g['kp'][j], kv=g['kv'][j])[0]
+        ex = b.excitation
+        free = 0.05 * tm.N * tm.reduced_inertia * (2 * math.pi * ex['f_start']) ** 2
+        if capped:
+            assert ex['amplitude'] == pytest.approx(free)
+        else:
+            assert free < s.amplitude and ex['amplitude'] == s.amplitude
+
+
 def test_sweep_estimate_recovers_eq_2_7(params):
     tm, g, num, den = loop(params)
     s = idf.make_spec({'joint': 'joint_1', 'f_start': 2.0, 'f_end': 40.0, 'duration': 90.0},
