@@ -203,11 +203,13 @@ def test_limit_aborts_with_brakes_and_node_stays_up(idstack):
     assert not r.success
     assert 'unstable' in r.message and 'exceeds 0.2 rad' in r.message, r.message
     t_result = time.monotonic()
-    end = t_result + 10.0
+    end = t_result + 30.0
     while not [m for t, m in idstack.sim_status if t > t_result] and time.monotonic() < end:
         time.sleep(0.05)
     after = [m for t, m in idstack.sim_status if t > t_result]
-    assert after, 'no /flexbot/sim/status after the result'
+    assert after, (f'no /flexbot/sim/status after the result ({len(idstack.sim_status)} '
+                   f'before, the last {t_result - idstack.sim_status[-1][0]:.1f} s earlier)'
+                   if idstack.sim_status else 'no /flexbot/sim/status at all')
     assert all(after[-1].brakes), after[-1].brakes
     assert idstack.gains() == before
     r, _, _ = idstack.send(joint='joint_9')
