@@ -91,27 +91,51 @@ def bench_estimate(duration):
           f'k_j {res.k_j:.4g} vs {tm.kj:.4g} (the synthetic record of the nominal J1)')
 
 
-def bench_stack(duration):
+def bench_stack(duration, block):
+    from flexbot_description.linearize import two_mass_parameters
+    from flexbot_description.params import load_robot_params
+    from flexbot_tuning import identification as idf
     from identification_table import IdentificationStack
-    st = IdentificationStack(0, recorder=False)
+    params = load_robot_params()
+    spec = idf.make_spec({'joint': 'joint_1', 'duration': duration}, params, 0.5e-3, block)
+    tm = two_mass_parameters(params, 0, spec.posture)
+    blocks = idf.plan_blocks(spec, 0.5e-3, tm.reduced_inertia, tm.N)
+    samples = sum(b.duration for b in blocks)
+    st = IdentificationStack(0, recorder=False, block=block)
     try:
         r, wall = st.identify(joint='joint_1', method='sweep', duration=duration)
     finally:
         st.close()
     print(f'J1 {duration:g} s sweep end to end through the action: {wall:.1f} s wall '
-          f'(real-time factor {duration / wall:.2f})')
+          f'(real-time factor {duration / wall:.2f}); {len(blocks)} blocks of {block:g} s '
+          f'sweep = {samples:.1f} s of samples (fades and margins), {samples / wall:.2f} x '
+          f'real time over the whole run')
     print('  ' + r.message)
+    if r.success:
+        from flexbot_sim.truth import load_truth_params
+        truth = two_mass_parameters(load_truth_params(), 0, spec.posture)
+        from flexbot_description.linearize import antiresonance_resonance
+        ta, tr = antiresonance_resonance(truth)
+        print(f'  vs truth: antiresonance {100 * (r.antiresonance[0] / ta - 1):+.2f} %, '
+              f'resonance {100 * (r.resonance[0] / tr - 1):+.2f} %, k_1 '
+              f'{100 * (r.k_j / truth.kj - 1):+.2f} %')
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=180.0)
+    ap.add_argument('--block', type=float, nargs='*', default=[15.0, 30.0],
+                    help="the identifier's block_duration [s] (seconds of sweep per "
+                    "iteration); one end-to-end run per value (default 15, the node's, and 30)")
     ap.add_argument('--skip-stack', action='store_true')
     a = ap.parse_args()
     print(f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs')
     bench_estimate(a.duration)
     if not a.skip_stack:
-        bench_stack(a.duration)
+        for block in a.block:
+            bench_stack(a.duration, block)
+            print(f'load average {os.getloadavg()[0]:.2f}')
+    print(f'load average {os.getloadavg()[0]:.2f} at the end')
 
 
 if __name__ == '__main__':
