@@ -3,7 +3,8 @@
 a table (and plots in out/shaping/): the composed stack in this process (sim + servo, direct
 coupling) driven through the servo's services by flexbot_tuning.shaping (the shaper node's own
 code, without the action).  Usage: source scripts/env.sh && python scripts/shaping_table.py
-[--ilc 20] [--out out/shaping] [--skip-square]"""
+[--ilc 20] [--out out/shaping] [--skip-square] [--j2-identified]
+[--square-only K1 D1]"""
 import argparse
 import os
 import random
@@ -45,9 +46,11 @@ def main():
     ap.add_argument('--ilc', type=int, default=20)
     ap.add_argument('--out', default='out/shaping')
     ap.add_argument('--skip-square', action='store_true')
-    ap.add_argument('--square-only', type=float, nargs=6, default=None,
-                    metavar=('K1', 'D1', 'K2', 'D2', 'K3', 'D3'),
-                    help='only the square, with these k_j, d_j of J1-J3')
+    ap.add_argument('--j2-identified', action='store_true',
+                    help='shape J2 on the square with its identified k, d (default: nominal)')
+    ap.add_argument('--square-only', type=float, nargs=2, default=None, metavar=('K1', 'D1'),
+                    help='only the square part (J2, J3 identified as in the full run), with '
+                    'these k_1, d_1 (e.g. those the full run identified)')
     opts = ap.parse_args()
     import pinocchio as pin
 
@@ -73,29 +76,72 @@ def main():
         wall = time.monotonic() - t0
         rows.append((label, out, wall))
         own = out.load_error_after_own
+        ib, ia = (np.linalg.norm(x) for x in (out.imu_error_before, out.imu_error_after))
+        wins = ' '.join(f'{w[0]:.1f}-{w[1]:.1f}s {w[2]:.3g}->{w[3]:.3g} {w[4]:+.0f}%'
+                        for w in out.windows)
         print(f'{label:44s} {np.linalg.norm(out.load_error_before):.4g} -> '
               f'{np.linalg.norm(out.load_error_after):.4g} rad ({-out.overall_reduction:+.1f} %)'
+              f'; per joint {" ".join(f"{-x:+.1f}%" for x in out.reduction)}'
+              f'; IMU {ib:.4g} -> {ia:.4g} ({100 * (ia / ib - 1):+.1f} %)'
               f'; vs own ref {np.linalg.norm(own):.4g}; delay {1e3 * out.added_delay:.1f} ms; '
-              f'windows {" ".join(f"{w[4]:+.0f}%" for w in out.windows)}; transient '
-              f'{out.transient[0]:.4g} -> {out.transient[1]:.4g} '
+              f'windows {wins}; transient {out.transient[0]:.4g} -> {out.transient[1]:.4g} '
               f'({100 * (out.transient[1] / out.transient[0] - 1):+.1f} %); {wall:.0f} s wall',
               flush=True)
+        if len(out.stops) > 2:
+            print('    stops: ' + '; '.join(f'{w[0]:.1f}-{w[1]:.1f} s {w[2]:.3g} -> {w[3]:.3g} '
+                                             f'({w[4]:+.0f} %)' for w in out.stops))
+        for note in out.notes:
+            print('    note:', note)
         if plots:
             write_plots(out, opts.out, model, prefix=plots + '_')
         return out
 
+    def square_rows(k, d, ilc, j2_note):
+        j3 = ['joint_1', 'joint_2', 'joint_3']
+        run('square, J1-J3 eqs 5.7-5.10 only (no deflection)',
+            Goal(j3, task='square', k_j=k, d_j=d, deflection=False), plots='square_plain')
+        run(f'square, J1-J3 + deflection ({j2_note})',
+            Goal(j3, task='square', k_j=k, d_j=d), plots='square')
+        if ilc:
+            run(f'square, J1-J3 + deflection + ILC feedforward ({ilc})',
+                Goal(j3, task='square', k_j=k, d_j=d, learn_feedforward=True,
+                     ilc_iterations=ilc), plots='square_ilc')
+
+    def square(k1, d1):
+        from flexbot_control.tasks import DEFAULT_SQUARE_START
+        idj = {}
+        for j in ('joint_2', 'joint_3'):
+            i = int(j[-1]) - 1
+            try:
+                o = run(f'{j} step at the square start (ILC {opts.ilc // 2} + identify)',
+                        Goal([j], task=f'step:{j}', start_positions=list(DEFAULT_SQUARE_START),
+                             ilc_iterations=opts.ilc // 2))
+                idj[j] = (o.kj[0], o.dj[0])
+                print(f'identified {j}: k {o.kj[0]:.5g}, d {o.dj[0]:.5g}, f_d '
+                      f'{o.identified[0].f_d:.3f} Hz, zeta {o.identified[0].zeta:.4f}')
+            except ValueError as exc:
+                print(f'{j}: not identified: {exc}')
+            if truth is not None:
+                tm = two_mass_parameters(truth, i, DEFAULT_SQUARE_START)
+                print(f'truth {j}: k {tm.kj:.5g}, d {tm.dj:.5g}, J_l {tm.Jl:.4g}: f_n '
+                      f'{np.sqrt(tm.kj / tm.Jl) / 2 / np.pi:.3f} Hz; nominal k '
+                      f'{nom.joint_stiffness[i]:.5g}, d {nom.joint_damping[i]:.5g}')
+        # J2: sec 5.4 found it too stiff to identify; here its step shows a lower coupled mode
+        # (see the printout), so the nominal k_2, d_2 are used unless --j2-identified
+        j2_id = opts.j2_identified and 'joint_2' in idj
+        k2, d2 = idj['joint_2'] if j2_id else (nom.joint_stiffness[1], nom.joint_damping[1])
+        k3, d3 = idj.get('joint_3', (nom.joint_stiffness[2], nom.joint_damping[2]))
+        square_rows([k1, k2, k3], [d1, d2, d3], opts.ilc // 2,
+                    'J2 identified' if j2_id else 'J2 nominal k, d')
+        if 'joint_2' in idj and not j2_id:
+            run('square, J1-J3 + deflection (J2 identified)',
+                Goal(['joint_1', 'joint_2', 'joint_3'], task='square',
+                     k_j=[k1, idj['joint_2'][0], k3], d_j=[d1, idj['joint_2'][1], d3]),
+                plots='square_j2_identified')
+
     if opts.square_only:
-        k, d = opts.square_only[0::2], opts.square_only[1::2]
-        run('square, joint_1+joint_2+joint_3 modification',
-            Goal(['joint_1', 'joint_2', 'joint_3'], task='square', k_j=k, d_j=d), plots='square')
-        run('square, joint_1+joint_3 modification (J2 left out)',
-            Goal(['joint_1', 'joint_3'], task='square', k_j=[k[0], k[2]], d_j=[d[0], d[2]]),
-            plots='square_no_j2')
-        try:
-            run('square, joint_1 modification only',
-                Goal(['joint_1'], task='square', k_j=[k[0]], d_j=[d[0]]), plots='square_j1')
-        except ValueError as exc:          # ShapingError: say so, as a row of the table
-            print(f'square, joint_1 modification only: failed: {exc}')
+        square(*opts.square_only)
+        print(f'total {time.monotonic() - t_all:.0f} s wall; load average {os.getloadavg()}')
         sys.stdout.flush()
         os._exit(0)      # executor threads still spin: no rclpy teardown under them (an abort)
     home = nom.posture('home')
@@ -129,26 +175,7 @@ def main():
             Goal(['joint_1'], task='step:joint_1', start_positions=list(q), **kd),
             plots=f'j1_inertia_{label.split()[0]}')
     if not opts.skip_square:
-        idj = {}
-        for j in ('joint_2', 'joint_3'):
-            try:
-                o = run(f'{j} step, home (ILC {opts.ilc // 2} + identify)',
-                        Goal([j], task=f'step:{j}', ilc_iterations=opts.ilc // 2))
-                idj[j] = (o.kj[0], o.dj[0])
-                print(f'identified {j}: k {o.kj[0]:.5g}, d {o.dj[0]:.5g}, f_d '
-                      f'{o.identified[0].f_d:.3f} Hz, zeta {o.identified[0].zeta:.4f}')
-            except ValueError as exc:
-                print(f'{j}: not identified: {exc}')
-        joints = ['joint_1'] + list(idj)
-        ks = [k1] + [idj[j][0] for j in idj]
-        ds = [d1] + [idj[j][1] for j in idj]
-        run(f'square, {"+".join(joints)} modification', Goal(joints, task='square', k_j=ks,
-                                                              d_j=ds), plots='square')
-        if 'joint_2' in idj:
-            jj = [j for j in joints if j != 'joint_2']
-            run(f'square, {"+".join(jj)} modification (J2 left out)',
-                Goal(jj, task='square', k_j=[ks[joints.index(j)] for j in jj],
-                     d_j=[ds[joints.index(j)] for j in jj]), plots='square_no_j2')
+        square(k1, d1)
     print(f'total {time.monotonic() - t_all:.0f} s wall; load average {os.getloadavg()}')
     sys.stdout.flush()
     os._exit(0)          # executor threads still spin: no rclpy teardown under them (an abort)
