@@ -31,6 +31,7 @@ come from the cache).  ``test_stability.py`` checks the verdicts against
 from __future__ import annotations
 
 import functools
+import threading
 from collections import OrderedDict
 
 import numpy as np
@@ -192,6 +193,7 @@ def sampled_report(tm: TwoMass, kp: float, kv: float, ki: float, dt: float,
 
 _DIAG_CACHE: OrderedDict = OrderedDict()
 _DIAG_CACHE_SIZE = 256
+_DIAG_LOCK = threading.Lock()          # callers may sit on several executor threads
 
 
 def _load_inertias(model, q: np.ndarray) -> np.ndarray:
@@ -200,16 +202,18 @@ def _load_inertias(model, q: np.ndarray) -> np.ndarray:
     small LRU that holds a reference to the model (so its id is not reused while cached; the
     model is treated as immutable, as the servo uses it)."""
     key = (id(model), q.tobytes())
-    hit = _DIAG_CACHE.get(key)
-    if hit is not None and hit[0] is model:
-        _DIAG_CACHE.move_to_end(key)
-        return hit[1]
+    with _DIAG_LOCK:
+        hit = _DIAG_CACHE.get(key)
+        if hit is not None and hit[0] is model:
+            _DIAG_CACHE.move_to_end(key)
+            return hit[1]
     data = model.createData()
     diag = np.array(np.diag(pin.crba(model, data, q)), dtype=float)
     diag.flags.writeable = False
-    _DIAG_CACHE[key] = (model, diag)
-    while len(_DIAG_CACHE) > _DIAG_CACHE_SIZE:
-        _DIAG_CACHE.popitem(last=False)
+    with _DIAG_LOCK:
+        _DIAG_CACHE[key] = (model, diag)
+        while len(_DIAG_CACHE) > _DIAG_CACHE_SIZE:
+            _DIAG_CACHE.popitem(last=False)
     return diag
 
 
