@@ -10,8 +10,8 @@ domain by ROS_DOMAIN_ID / FLEXBOT_ID_DOMAIN / --domain), so ``--jobs N`` of them
 parallel run gives the same results as a serial one (tests/test_reproduce.py checks it).
 
 ``--quick`` shortens every job honestly (``--list`` shows what it adds: ESC 22 iterations, the
-fewest its gradient filter allows, instead of 65; one seed, a 10 s sweep and 3 sine-by-sine
-tones; dob_range on Kv only, one point per decade, no bisection or repeats; stable ranges to
+fewest its gradient filter allows, instead of 65; one seed, a 30 s sweep and 8 sine-by-sine
+tones, the fewest the fit takes; dob_range on Kv only, one point per decade, no bisection or repeats; stable ranges to
 50 % instead of 10 % without the table-gain checks; 2 ILC iterations and no square) for a
 check of the whole chain, not for the numbers.
 
@@ -57,7 +57,8 @@ def jobs():
         j[f'identification_j{k}'] = dict(
             argv=[PY, 'scripts/identification_table.py', '--joints', str(k), '--fig-dir',
                   '{dir}', '--record-dir', '{dir}/record'],
-            quick=['--seeds', '0', '--duration', '10', '--sbs', '2', '5', '10'],
+            quick=['--seeds', '0', '--duration', '30', '--sbs', '2', '3', '4.5', '6', '8', '10',
+                   '13', '17'],
             source='Table 2.1, Figs 2.9-2.14, 3.6-3.8 (sec 2.5)', result=None)
     for k in range(1, 7):
         j[f'table_3_1_j{k}'] = dict(
