@@ -11,9 +11,9 @@ parallel run gives the same results as a serial one (tests/test_reproduce.py che
 
 ``--quick`` shortens every job honestly (``--list`` shows what it adds: ESC 22 iterations, the
 fewest its gradient filter allows, instead of 65; one seed, a 30 s sweep and 8 sine-by-sine
-tones, the fewest the fit takes; dob_range on Kv only, one point per decade, no bisection or repeats; stable ranges to
-50 % instead of 10 % without the table-gain checks; 2 ILC iterations and no square) for a
-check of the whole chain, not for the numbers.
+tones, the fewest the fit takes; dob_range on Kv only, one point per decade, no bisection or
+repeats; stable ranges to 50 % instead of 10 % without the table-gain checks; 2 ILC
+iterations and no square) for a check of the whole chain, not for the numbers.
 
 Output in ``--out`` (default out/reproduce): per job a folder with stdout.txt, stderr.txt, its
 figures and, for the jobs that write one, its results as JSON; ``index.html`` (a section per
