@@ -4,8 +4,8 @@
 The composed stack (flexbot_control.stack.build_stack, direct coupling, no recorder) runs in
 process (flexbot_tuning.stack_runner.StackRunner on ROS_DOMAIN_ID, default 77); for each joint
 and gain the script forces that one gain (servo/set_gains with force=true, every other gain at
-Table 3.1's initial values, flexbot_control.cascade), loads ``arc:<joint>`` (servo/set_trajectory) and runs it (servo/run_iteration with the signals).
-An iteration is
+Table 3.1's initial values, flexbot_control.cascade), loads ``arc:<joint>``
+(servo/set_trajectory) and runs it (servo/run_iteration with the signals). An iteration is
 
   * ``unstable`` when the servo ends it so (status unstable or limit),
   * ``chatter`` when the joint's torque meets the definition of flexbot_control.chatter
