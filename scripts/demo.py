@@ -23,6 +23,7 @@ the report written for the steps done. A second demo while one runs takes anothe
 """
 import argparse
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -59,6 +60,19 @@ def _lock_domain(first):
             continue
         return domain, fh
     raise SystemExit(f'[demo] domains {first}..{first + 19} are all taken by running demos')
+
+
+def _lock_out(report_dir):
+    """Hold a lock named after the report folder for the whole run, or exit saying who has it."""
+    key = hashlib.sha1(report_dir.encode()).hexdigest()[:16]
+    fh = open(f'/tmp/flexbot-demo-out-{key}.lock', 'w')
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise SystemExit(f'[demo] another demo is writing its report to {report_dir} now: wait '
+                         'for it, or give this one another folder with --out') from None
+    return fh
 
 
 class Progress:
@@ -373,10 +387,13 @@ def main():
     t_start = time.monotonic()
     report_dir = os.path.abspath(args.out)
     figs = os.path.join(report_dir, 'figures')
+    # the report folder is this demo's alone while it runs: a second demo with the same --out
+    # would delete this one's record mid-run and write into it (seen), so it is refused
+    out_lock = _lock_out(report_dir)
+    domain, lock = _lock_domain(args.domain)
     if os.path.isdir(report_dir):
         shutil.rmtree(report_dir)
     os.makedirs(os.path.join(figs, 'raw'))
-    domain, lock = _lock_domain(args.domain)
     # the DOB study's stacks take DOB_WORKERS domains of their own, a block per demo slot
     # (20 above the slots' range): concurrent demos never share one
     dob_domain = args.domain + 20 + (domain - args.domain) * DOB_WORKERS
@@ -472,6 +489,7 @@ def main():
     if bad:
         print(f'[demo] missing files in the report: {bad}')
     lock.close()
+    out_lock.close()
     failed = [s.title for s in sections if s.status != 'ok']
     return 130 if interrupted else (1 if failed else 0)
 

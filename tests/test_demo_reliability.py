@@ -57,6 +57,14 @@ def test_a_second_demo_takes_another_domain_and_ctrl_c_finishes_the_record(ros_e
                      what=f'demo {tag} naming its domain')
         da, db = (_domain_of(r[3]) for r in runs)
         assert da != db, (da, db)
+        # a third with the first's --out is refused and leaves the first's folder alone
+        # (it used to delete the running demo's record and write its report into it)
+        log_c = str(tmp_path / 'c.log')
+        proc_c, log = _start(tmp_path / 'a', first, log_c, ros_env)
+        assert proc_c.wait(timeout=60) != 0, _text(log_c)[-2000:]
+        log.close()
+        assert 'another demo is writing its report to' in _text(log_c), _text(log_c)[-2000:]
+        assert (tmp_path / 'a' / 'stack.log').is_file()
         # both into their first step (the stack and the nodes up, the recorder writing)
         for tag, proc, _, log_path in runs:
             wait_for(lambda: '[demo] identify J1' in _text(log_path), 90.0,
