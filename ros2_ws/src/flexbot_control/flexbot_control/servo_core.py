@@ -53,6 +53,9 @@ from flexbot_control.stability import check_gains_stable
 from flexbot_control.trajectory import Trajectory, from_dense
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
+# a load within this of a position limit [rad] is on its stop (the limit check of an iteration;
+# far below the encoders' resolution on the load side, far above the limits' rounding)
+LIMIT_REACHED = 1e-9
 _f1 = motor_reference      # F1; prepare_trajectory's argument of that name shadows it
 _max = np.maximum.reduce          # the ufunc reduction itself, without np.max's wrappers
 
@@ -711,13 +714,15 @@ class ServoCore:
         return u
 
     def _beyond_limits(self, q_load):
-        """True when a joint of q_load is beyond its position limit (|q - mid| > half range;
-        the reduction over the six values on a list)."""
+        """True when a joint of q_load is on or beyond its position limit (|q - mid| >= half
+        range - LIMIT_REACHED; the reduction over the six values on a list). "On" counts: the
+        simulator's hard stop clamps the load exactly at the limit, where a strict test never
+        fired and a step onto the stop ran on against it."""
         qt = self._qt
         np.subtract(q_load, self._q_mid, out=qt)
         np.abs(qt, out=qt)
         np.subtract(qt, self._q_half, out=qt)
-        return max(qt.tolist()) > 0.0
+        return max(qt.tolist()) >= -LIMIT_REACHED
 
     def record_load(self, stamp_ns, q_load):
         """Ground truth of one sample that arrives on its own (the load joint-state topic,

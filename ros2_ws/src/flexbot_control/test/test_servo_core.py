@@ -355,11 +355,23 @@ def test_a_load_position_beyond_its_limit_aborts_as_limit(setup):
     _feed(core, theta, q, 1)
     assert core.status == 'limit', core.message
     assert core.n_run == 21
-    # a load position exactly at the limit is allowed
+
+
+def test_a_load_held_exactly_on_its_stop_aborts_as_limit(setup):
+    # the sim's hard stop clamps the load exactly at the limit: that is reaching it
+    p, model, traj = setup
+    core = ServoCore(p, model, DT)
+    core.load_trajectory(traj, 'arc:joint_1')
     core.arm()
-    q[4] = p.position_upper[4]
+    theta = core.task.theta_ref[0].copy()
+    q = core.task.traj.q[0].copy()
     _feed(core, theta, q, 20)
-    assert core.state == 'running'
+    q[0] = p.position_upper[0] - 1e-6                       # close, not on it: runs on
+    _feed(core, theta, q, 1)
+    assert core.state == 'running', core.message
+    q[0] = p.position_upper[0]                              # on the stop
+    _feed(core, theta, q, 1)
+    assert core.status == 'limit', core.message
 
 
 def test_ground_truth_arriving_on_its_own_is_recorded_by_stamp(setup):
