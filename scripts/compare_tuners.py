@@ -5,8 +5,8 @@ One stack process, one run of this script: the tuner node's ESC (Tune action, th
 parameters), then Optuna TPE, CMA-ES (cmaes), scipy Nelder-Mead and SPSA
 (flexbot_tuning.baselines) over the same gains of the same joint, each driving the same servo
 services (set_gains with its stability check, run_iteration), from Table 3.1's initial gains,
-on arc:<joint>, with the same budget of iterations.  Box [x_1/2, 2 x_1] per gain for the
-black-box methods; a refused or not-ok iteration costs 2 J(x_1).  The servo's iteration is
+on arc:<joint>, with the same budget of iterations.  Box [x_1/2, 2 x_1] per gain (--box) for
+the black-box methods; a refused or not-ok iteration costs 2 J(x_1).  The servo's iteration is
 deterministic (fixed noise seed), which favours the direct-search methods.
 
 Prints per method: final performance cost (ESC: its verified final gains; the others: their
@@ -14,6 +14,7 @@ best point), best cost over the run, iterations until 90 % of the run's improvem
 reached, non-ok and refused iterations, the gains recommended, wall time.
 
 Usage: scripts/compare_tuners.py [--joint 1] [--iterations 65] [--methods esc tpe cmaes nm spsa]
+       [--esc-alpha0 0.5 5] [--box 2] [--domain N]
 """
 import argparse
 import math
@@ -33,6 +34,11 @@ def main():
     ap.add_argument('--methods', nargs='+', default=['esc', 'tpe', 'cmaes', 'nm', 'spsa'])
     ap.add_argument('--out', default='out/compare_tuners')
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--box', type=float, default=2.0,
+                    help='black-box search box [x_1/box, box x_1] per gain (default 2)')
+    ap.add_argument('--esc-alpha0', type=float, nargs='+', default=[0.5],
+                    help='alpha_0 of eq 3.16 for the ESC run(s): one ESC run per '
+                    'value (default the paper\'s 0.5)')
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS domain of the stack (default: a random one; scripts/reproduce '
                     'gives each job its own)')
@@ -46,23 +52,26 @@ def main():
     name = f'joint_{a.joint}'
     x1 = np.array([T31_INITIAL[k][a.joint - 1] for k in ('kp', 'kv', 'ki')])
     os.makedirs(a.out, exist_ok=True)
-    print(f'# {name}: ESC vs black-box, {a.iterations} iterations each, start {x1.tolist()} '
+    print(f'# {name}: ESC (alpha_0 {a.esc_alpha0}) vs black-box (box {a.box:g}), '
+          f'{a.iterations} iterations each, start {x1.tolist()} '
           f'({load_average()} at the start)', flush=True)
     g = TuningGraph(a.domain, {'output_dir': a.out}, log_path=os.path.join(a.out, 'stack.log'))
     rows = []
     try:
         gear = [g.tuner.model(name).N]
-        for m in a.methods:
+        runs = [(m, a0) for m in a.methods for a0 in (a.esc_alpha0 if m == 'esc' else [None])]
+        for m, alpha0 in runs:
             t0 = time.perf_counter()
             if m == 'esc':
                 goal = Tune.Goal(joints=[name], task=f'arc:{name}', iterations=a.iterations,
-                                 apply_final=False)
+                                 apply_final=False, alpha_0=float(alpha0))
                 goal.initial_gains = [JointGains(name=name, kp=x1[0], kv=x1[1], ki=x1[2])]
                 r, wall = g.tune(goal, progress('esc'))
                 perf = np.array(r.performance_cost)
                 fin = r.final_gains[0]
                 rec = [fin.kp, fin.kv, fin.ki]
-                s = {'method': 'ESC (tuner node)', 'final': float(perf[-1]),
+                label = 'ESC (tuner node)' + ('' if alpha0 == 0.5 else f', alpha_0 {alpha0:g}')
+                s = {'method': label, 'final': float(perf[-1]),
                      'first': float(perf[0]), 'best': float(np.nanmin(perf)),
                      'to_90': iterations_to_fraction(perf), 'non_ok': r.non_ok_iterations,
                      'refused': int(sum(st == 'refused' for st in r.status)),
@@ -70,7 +79,7 @@ def main():
             else:
                 for ok, msg in (g.servo.set_trajectory(f'arc:{name}'), g.servo.set_mode('pid')):
                     assert ok, msg
-                obj = B.GainObjective(g.servo, [name], x1, box=2.0, penalty=2.0,
+                obj = B.GainObjective(g.servo, [name], x1, box=a.box, penalty=2.0,
                                       gear_ratios=gear, budget=a.iterations)
                 fn = {'tpe': lambda o: B.run_optuna_tpe(o, a.seed),
                       'cmaes': lambda o: B.run_cmaes(o, a.seed),
