@@ -21,6 +21,7 @@ import rclpy
 
 from flexbot_control.servo_node import ServoLoop, ServoSupervisor, spin_loop_process
 from flexbot_runtime.components import ComponentNotFound, load_component
+from flexbot_runtime.spinning import sigint_without_keyboard_interrupt
 
 # the simulator, loaded by its registered name (flexbot_runtime.components): flexbot_control
 # does not depend on flexbot_sim, and the servo runs where no simulator is installed
@@ -108,6 +109,8 @@ def main(args=None):
         configure_fastdds_reader_limits()      # before rclpy.init: see the recorder
     except ImportError:  # pragma: no cover
         pass
+    # Ctrl-C shuts down without a KeyboardInterrupt inside a sample (or a record write)
+    sigint_without_keyboard_interrupt()
     rclpy.init(args=args)
     try:
         nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,

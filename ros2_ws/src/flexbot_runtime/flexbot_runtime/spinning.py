@@ -15,6 +15,20 @@ from rclpy.task import Future
 
 
 
+def sigint_without_keyboard_interrupt():
+    """Call before ``rclpy.init``: Ctrl-C (SIGINT) then only shuts the contexts down (rclpy's
+    own handler, which chains to this one) instead of also raising KeyboardInterrupt wherever
+    the main thread is. A KeyboardInterrupt raised inside a recorder's write, between the MCAP
+    writer counting a message and finishing the chunk that holds it, lost that chunk (once in
+    five Ctrl-C'ed demos: the summary counted 4,939 messages the file did not hold). The spin
+    loops here end on the shut-down context instead. Main thread only (``signal.signal``)."""
+    import signal
+
+    def _shutdown_only(_signum, _frame):
+        pass                                   # rclpy's handler ran first and shut down
+    signal.signal(signal.SIGINT, _shutdown_only)
+
+
 def spin_until_shutdown(executor, context=None, slice_sec=0.5):
     """Spin ``executor`` until ``context`` shuts down (Ctrl-C, SIGTERM, rclpy.shutdown).
 

@@ -63,6 +63,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from flexbot_runtime.rclpy_private import take_queued
+from flexbot_runtime.spinning import sigint_without_keyboard_interrupt
 
 from .schema import SchemaError
 from .writer import DEFAULT_CHUNK_SIZE, BagWriter, qos_profiles_yaml
@@ -493,6 +494,8 @@ def main(args=None):
     """Entry point of ``ros2 run flexbot_control recorder``."""
     from rclpy.executors import ExternalShutdownException
     configure_fastdds_reader_limits()
+    # Ctrl-C shuts down without a KeyboardInterrupt inside a write (it could lose a chunk)
+    sigint_without_keyboard_interrupt()
     rclpy.init(args=args)  # installs the SIGINT and SIGTERM handlers (rclpy.signals)
     node = None
     try:
