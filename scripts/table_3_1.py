@@ -42,7 +42,7 @@ def main():
     print(f'# Table 3.1 in the sim ({load_average()} at the start)')
     g = TuningGraph(a.domain, {'output_dir': a.out}, log_path=os.path.join(
         a.out, 'stack.log') if os.makedirs(a.out, exist_ok=True) is None else None)
-    rows, summary = [], []
+    rows, summary, failed = [], [], []
     try:
         for j in a.joints:
             name = f'joint_{j}'
@@ -56,6 +56,7 @@ def main():
             sys.stderr.write('\n')
             if not r.cost:
                 print(f'{name}: {r.message}')
+                failed.append(name)       # a refused goal is a failed job (reproduce sees it)
                 continue
             fin = r.final_gains[0]
             perf = np.array(r.performance_cost)
@@ -97,7 +98,11 @@ def main():
     for s in summary:
         print('* ' + s)
     print(f'\n({load_average()} at the end; plots in {os.path.abspath(a.out)})')
+    if failed:
+        print(f'not tuned: {", ".join(failed)}')
+        return 1
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
