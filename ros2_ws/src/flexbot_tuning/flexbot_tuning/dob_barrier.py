@@ -75,19 +75,10 @@ from flexbot_description.linearize import stability_report
 from scipy import optimize
 
 from .barrier import SERVO_DT, _zoh_plant, as_two_mass, plant_polynomials, sampled_pole_modulus
+from .barrier import _positive as _pos
 
 Q_BANDWIDTH_HZ = 20.0          # eq 4.11 / sec 4.4: wn = 40 pi (the servo's set_mode default)
 W_LO, W_HI = 1e-2, 1e6         # grid [rad/s] (the sampled one stops at Nyquist)
-
-
-def _pos(x, name) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a number, got {x!r}') from exc
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f'{name} must be finite and > 0, got {x!r}')
-    return v
 
 
 def _three(g, name) -> np.ndarray:

@@ -35,18 +35,9 @@ from scipy import optimize
 from flexbot_description.linearize import TwoMass, stability_report, two_mass_tf
 
 from .barrier import SERVO_DT, as_two_mass
+from .barrier import _positive as _pos
 
 METHODS = ('standard', 'alternate')
-
-
-def _pos(x, name) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a number, got {x!r}') from exc
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f'{name} must be finite and > 0, got {x!r}')
-    return v
 
 
 def _nonneg(x, name) -> float:
