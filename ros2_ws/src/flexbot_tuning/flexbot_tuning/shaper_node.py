@@ -61,26 +61,33 @@ IMU_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=32768,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
-class ImuCapture:
-    """/flexbot/imu for the span of one iteration: raw messages queued by the subscription,
-    drained in batches (``flexbot_runtime.rclpy_private.take_queued``), decoded after the run
-    and put on the iteration's sample grid by their stamps."""
+def _ignore(_data):
+    """The capture's subscription is never spun (see ImuCapture): no callback runs."""
 
-    def __init__(self, node, group, wait=2.0):
-        self.node = node
+
+class ImuCapture:
+    """/flexbot/imu for the span of one iteration: raw messages held in the subscription's own
+    queue (depth IMU_QOS) and drained in batches (``flexbot_runtime.rclpy_private.take_queued``)
+    after the run, decoded and put on the iteration's sample grid by their stamps.
+
+    The subscription lives on ``capture_node``, a node no executor spins: creating and
+    destroying a subscription per run on the shaper node itself, while its multi-threaded
+    executor was building a wait set from it, killed that executor's thread ("cannot use
+    Destroyable because destruction was requested") and with it every later service reply."""
+
+    def __init__(self, capture_node, wait=2.0):
+        self.node = capture_node
         self.raw = []
-        self.lock = threading.Lock()
-        self.sub = node.create_subscription(Imu, IMU_TOPIC, self._on_msg, IMU_QOS, raw=True,
-                                            callback_group=group)
+        self.sub = capture_node.create_subscription(Imu, IMU_TOPIC, _ignore, IMU_QOS, raw=True)
         end = time.monotonic() + wait
         while self.sub.get_publisher_count() == 0 and time.monotonic() < end:
             time.sleep(0.01)
         self.matched = self.sub.get_publisher_count() > 0
 
-    def _on_msg(self, data):
-        with self.lock:
-            self.raw.append(data)
-            self.raw.extend(d for d, _ in take_queued(self.sub, 100000))
+    def drain(self):
+        """Move what the subscription's queue holds into this capture (while the run goes:
+        the queue's depth need not hold a whole run)."""
+        self.raw.extend(d for d, _ in take_queued(self.sub, 100000))
 
     def samples(self, t0_ns, n, dt_ns, pre=0, wait=2.0):
         """(pre + n, 3) linear acceleration [m/s^2] of samples t0 + k dt, k = -pre ... n - 1
@@ -92,9 +99,8 @@ class ImuCapture:
         seen = 0
         last = -1
         while True:
-            with self.lock:
-                self.raw.extend(d for d, _ in take_queued(self.sub, 100000))
-                batch, self.raw = self.raw, []
+            self.raw.extend(d for d, _ in take_queued(self.sub, 100000))
+            batch, self.raw = self.raw, []
             for data in batch:
                 m = codec.decode(data)
                 k = int(round((m.sec * 1_000_000_000 + m.nanosec - t0_ns) / dt_ns))
@@ -126,16 +132,28 @@ class ServicePort(ServoPort):
         self.c_payload = node.create_client(SetPayload, '/flexbot/sim/set_payload',
                                             callback_group=group)
 
-    def call(self, client, request, timeout=None):
+    def _capture_node(self):
+        """The IMU capture's own node (made once, never spun: see ImuCapture)."""
+        if getattr(self, '_cap_node', None) is None:
+            self._cap_node = rclpy.create_node(f'{self.node.get_name()}_imu_capture',
+                                               context=self.node.context)
+        return self._cap_node
+
+    def call(self, client, request, timeout=None, while_waiting=None):
+        """Call and wait; ``while_waiting()`` runs every 50 ms meanwhile (the IMU drain)."""
         timeout = self.timeout if timeout is None else timeout
         if not client.wait_for_service(timeout_sec=min(timeout, 10.0)):
             raise ShapingError(f'{client.srv_name} is not available')
         future = client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            client.remove_pending_request(future)
-            raise ShapingError(f'{client.srv_name} did not answer within {timeout:g} s')
+        end = time.monotonic() + timeout
+        while not done.wait(0.05 if while_waiting else timeout):
+            if while_waiting:
+                while_waiting()
+            if time.monotonic() >= end:
+                client.remove_pending_request(future)
+                raise ShapingError(f'{client.srv_name} did not answer within {timeout:g} s')
         return future.result()
 
     def load(self, what):
@@ -160,10 +178,11 @@ class ServicePort(ServoPort):
         return r.samples
 
     def run(self):
-        cap = ImuCapture(self.node, self.group) if self.record_imu else None
+        cap = ImuCapture(self._capture_node()) if self.record_imu else None
         try:
             r = self.call(self.c_run, RunIteration.Request(return_signals=True),
-                          timeout=self.timeout + 60.0)
+                          timeout=self.timeout + 60.0,
+                          while_waiting=cap.drain if cap is not None else None)
             s = r.signals
             n = len(s.time)
             imu = pre = None
