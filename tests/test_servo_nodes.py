@@ -1,5 +1,6 @@
 """Sim and servo in separate `ros2 run` processes, driven by a plain service client (issue 4)."""
 import math
+import time
 
 import pytest
 from flexbot_msgs.msg import JointGains
@@ -182,10 +183,21 @@ def test_sim_and_servo_survive_each_other_restarting(processes, graph):
     os.killpg(servo.pid, signal.SIGKILL)
     servo.wait(timeout=10)
     servo = processes.start(['ros2', 'run', 'flexbot_control', 'servo'])
+    wait_for(lambda: 'servo loop ready' in processes.output(servo) or servo.poll() is not None,
+             60, what='the restarted servo to start')
+    assert servo.poll() is None, processes.output(servo)[-3000:]
     # the same client lives on: a request sent before it has discovered the new server goes to
     # the dead one (its participant is not timed out yet) and is lost, so it asks again until
     # answered (here within about 2 s of the new server's start)
-    r = graph.call(st, SetTrajectory.Request(task='step:joint_1'), timeout=60, retry_every=2.0)
+    t0 = time.monotonic()
+    try:
+        r = graph.call(st, SetTrajectory.Request(task='step:joint_1'), timeout=60,
+                       retry_every=2.0)
+    except TimeoutError as e:   # seen once in CI: say what both nodes printed meanwhile
+        pytest.fail(f'{e} ({time.monotonic() - t0:.1f} s after the restarted servo was ready)\n'
+                    f'servo:\n{processes.output(servo)[-3000:]}\nsim:\n' + '\n'.join(
+                        line for line in processes.output(sim).splitlines()
+                        if 'stale' not in line)[-3000:])
     assert r.success, r.message
     r = graph.call(run, RunIteration.Request(), timeout=120)
     assert r.success, r.message
