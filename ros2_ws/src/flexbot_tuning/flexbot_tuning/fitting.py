@@ -44,7 +44,8 @@ import control
 import numpy as np
 from scipy import optimize
 
-__all__ = ['TwoMassFit', 'DampedInertiaFit', 'RationalFit', 'two_mass_frf', 'fit_two_mass',
+__all__ = ['TwoMassFit', 'DampedInertiaFit', 'RationalFit', 'two_mass_frf',
+           'two_mass_transmissibility', 'fit_two_mass',
            'fit_damped_inertia', 'fit_rational', 'modes', 'TWO_MASS_BAND', 'DAMPED_INERTIA_BAND',
            'RATIONAL_BAND']
 
@@ -111,14 +112,36 @@ def modes(tf: control.TransferFunction) -> dict:
 
 
 # --------------------------------------------------------------------------- two-mass (eq 2.7)
-def two_mass_frf(f, Jm, Jl, N, kj, dj, dm) -> np.ndarray:
+def two_mass_frf(f, Jm, Jl, N, kj, dj, dm, Dl=0.0, Ne=None) -> np.ndarray:
     """Eq 2.7 at s = j 2 pi f [Hz]: (J_l s^2 + d_j s + k_j) / (J_m J_l s^3 + J_d s^2 + J_k s +
     k_j d_m), J_d = J_m d_j + J_l (d_j / N^2 + d_m) (2.5), J_k = J_m k_j + J_l k_j / N^2 + d_j d_m
-    (2.6).  Vectorised over f."""
+    (2.6).  Vectorised over f.
+
+    With ``Dl`` > 0 or ``Ne`` given: the linearisation of eqs 2.9-2.10 that eq 2.7 leaves out,
+        dtheta_m/u = 1 / (J_m s + d_m + (1/N)(1/N_e) Z (J_l s + D_l) / (J_l s + D_l + Z)),
+    Z = d_j + k_j / s: D_l the load side's viscous friction to ground (eq 2.9, plus the
+    describing function of its Coulomb friction), N_e the load side's effective ratio at the
+    posture: the reducer's transmission error q~ = A sin(h theta + phi) of eq 2.1 makes the
+    deflection theta/N - q - q~ change by (1/N - A h cos(h theta + phi)) = 1/N_e per motor
+    radian, while eq 2.10 feeds the reducer torque back to the motor with 1/N.  The motor side
+    alone sees only the product k_j / (N N_e); the load side's transmissibility
+    (:func:`two_mass_transmissibility`) separates them.  Dl = 0 and Ne = N give eq 2.7 exactly."""
     s = 2j * np.pi * np.asarray(f, dtype=float)
-    jd = Jm * dj + Jl * (dj / N ** 2 + dm)
-    jk = Jm * kj + Jl * kj / N ** 2 + dj * dm
-    return (Jl * s ** 2 + dj * s + kj) / (((Jm * Jl * s + jd) * s + jk) * s + kj * dm)
+    if Dl == 0.0 and (Ne is None or Ne == N):
+        jd = Jm * dj + Jl * (dj / N ** 2 + dm)
+        jk = Jm * kj + Jl * kj / N ** 2 + dj * dm
+        return (Jl * s ** 2 + dj * s + kj) / (((Jm * Jl * s + jd) * s + jk) * s + kj * dm)
+    Ne = N if Ne is None else Ne
+    Z = dj + kj / s
+    return 1.0 / (Jm * s + dm + Z * (Jl * s + Dl) / ((Jl * s + Dl + Z) * (N * Ne)))
+
+
+def two_mass_transmissibility(f, Jl, kj, dj, Dl, Ne) -> np.ndarray:
+    """theta_l / theta_m of the model of :func:`two_mass_frf` at f [Hz]: the load side's
+    equation of eq 2.9 linearised, (d_j s + k_j) / (N_e (J_l s^2 + (d_j + D_l) s + k_j)); with
+    D_l = 0 and N_e = N the ratio of eq 2.4 to eq 2.3."""
+    s = 2j * np.pi * np.asarray(f, dtype=float)
+    return (dj * s + kj) / (Ne * ((Jl * s + dj + Dl) * s + kj))
 
 
 @dataclass
@@ -126,8 +149,12 @@ class TwoMassFit:
     """Physical parameters of eq 2.7 fitted to u -> dtheta_m: J_m, J_l [kg m^2], N, k_j
     [N m/rad], d_j [N m s/rad] (load side), d_m [N m s/rad] (motor side); ``reduced_inertia``
     J_m + J_l / N^2; ``f_antiresonance`` sqrt(k_j/J_l)/2pi and ``f_resonance``
-    sqrt(k_j (1/J_l + 1/(N^2 J_m)))/2pi [Hz] (undamped); the band [Hz], the residual (rms/max
-    dB and deg over the band), the number of points and the optimiser's message."""
+    sqrt(k_j (1/J_l + 1/(N^2 J_m)))/2pi [Hz] (undamped, eq 2.7 with the nominal N); the band
+    [Hz], the residual (rms/max dB and deg over the band, u -> dtheta_m), the number of points
+    and the optimiser's message.  ``Dl`` the load-side damping to ground and ``Ne`` the load
+    side's effective ratio (:func:`two_mass_frf`; 0 and N for plain eq 2.7);
+    ``f_resonance_local`` the undamped resonance of the joint as measured at the posture,
+    sqrt(k_j (1/J_l + 1/(N N_e J_m)))/2pi; ``sources`` 'motor' or 'motor+load'."""
     Jm: float
     Jl: float
     N: float
@@ -141,6 +168,13 @@ class TwoMassFit:
     max_deg: float
     n_points: int
     message: str = ''
+    Dl: float = 0.0
+    Ne: float | None = None
+    sources: str = 'motor'
+
+    def __post_init__(self):
+        if self.Ne is None:
+            self.Ne = self.N
 
     @property
     def reduced_inertia(self) -> float:
@@ -155,8 +189,23 @@ class TwoMassFit:
         return float(np.sqrt(self.kj * (1 / self.Jl + 1 / (self.N ** 2 * self.Jm))) /
                      (2 * np.pi))
 
+    @property
+    def f_resonance_local(self) -> float:
+        return float(np.sqrt(self.kj * (1 / self.Jl + 1 / (self.N * self.Ne * self.Jm))) /
+                     (2 * np.pi))
+
     def frf(self, f) -> np.ndarray:
+        """The fitted model's u -> dtheta_m (with D_l and N_e when fitted)."""
+        return two_mass_frf(f, self.Jm, self.Jl, self.N, self.kj, self.dj, self.dm, self.Dl,
+                            self.Ne)
+
+    def frf_eq_2_7(self, f) -> np.ndarray:
+        """Eq 2.7 of the fitted physical parameters (nominal N, no D_l): what the truth's eq 2.7
+        is compared with."""
         return two_mass_frf(f, self.Jm, self.Jl, self.N, self.kj, self.dj, self.dm)
+
+    def transmissibility(self, f) -> np.ndarray:
+        return two_mass_transmissibility(f, self.Jl, self.kj, self.dj, self.Dl, self.Ne)
 
     def tf(self) -> control.TransferFunction:
         """Eq 2.7 as a python-control transfer function."""
@@ -229,20 +278,41 @@ def _initial_two_mass(f, H, N, w):
     return np.maximum(x, 1e-12 * np.abs(x).max())
 
 
-def fit_two_mass(f, H, N: float, band=TWO_MASS_BAND, weights=None, x0=None) -> TwoMassFit:
+def fit_two_mass(f, H, N: float, band=TWO_MASS_BAND, weights=None, x0=None,
+                 load_damping: bool = False, T=None, T_weights=None) -> TwoMassFit:
     """Fit eq 2.7 to the open-loop u -> dtheta_m response H at f [Hz] within ``band`` [Hz].
 
     N: the gear ratio (known, from the nominal model).  The five parameters (J_m, J_l, k_j,
     d_j, d_m) are fitted in logarithmic form (positive by construction) by
     scipy.optimize.least_squares on the log residual (module docstring), started from ``x0``
     (a sequence of the five, e.g. the nominal model's) or from a linear Sanathanan-Koerner fit
-    of the eq 2.7 structure mapped to physical values.  Returns a :class:`TwoMassFit`."""
+    of the eq 2.7 structure mapped to physical values.  Returns a :class:`TwoMassFit`.
+
+    ``load_damping``: also fit D_l, the load side's damping to ground (eq 2.9: its viscous and
+    Coulomb friction, which eq 2.7 leaves out; :func:`two_mass_frf`).  ``T``: the measured
+    transmissibility theta_l / theta_m at the same f (the load side measured: ground truth or
+    the IMU), fitted together with H (its log residual weighted by ``T_weights``, default
+    ``weights``); then the load side's effective ratio N_e is fitted too (eq 2.1's
+    transmission error, :func:`two_mass_frf`), which the motor side alone cannot tell from k_j
+    (it sees k_j / (N N_e)).  Without T, N_e = N."""
     try:
         N = float(N)
     except (TypeError, ValueError) as exc:
         raise ValueError(f'N must be a number, got {N!r}') from exc
     if not np.isfinite(N) or N <= 0:
         raise ValueError(f'N must be finite and > 0, got {N!r}')
+    f_in = np.asarray(f, dtype=float)
+    if T is not None:
+        T = np.asarray(T, dtype=complex)
+        if T.shape != f_in.shape:
+            raise ValueError(f'T must have one value per frequency, got shape {T.shape}')
+        tw = weights if T_weights is None else T_weights
+        tw = np.ones(f_in.size) if tw is None else np.asarray(tw, dtype=float)
+        if tw.shape != f_in.shape or not np.all(np.isfinite(tw)) or np.any(tw < 0):
+            raise ValueError('T_weights must be finite, >= 0 and one per frequency')
+        tw = np.where(np.isfinite(T) & (T != 0), tw, 0.0)
+        T = np.where(tw > 0, T, 1.0)
+        fT, Tb, twb, _ = _data(f_in, T, band, tw, 4)
     f, H, w, band = _data(f, H, band, weights, 8)
     if x0 is None:
         p0 = _initial_two_mass(f, H, N, w)
@@ -250,18 +320,33 @@ def fit_two_mass(f, H, N: float, band=TWO_MASS_BAND, weights=None, x0=None) -> T
         p0 = np.asarray(x0, dtype=float)
         if p0.shape != (5,) or not np.all(np.isfinite(p0)) or np.any(p0 <= 0):
             raise ValueError('x0 must be five positive numbers (Jm, Jl, kj, dj, dm)')
+    n_extra = int(bool(load_damping)) + int(T is not None)
+    if n_extra:
+        extra = ([p0[3]] if load_damping else []) + ([N] if T is not None else [])
+        p0 = np.concatenate([p0, extra])
+
+    def unpack(q):
+        p = p0 * np.exp(q)
+        Dl = p[5] if load_damping else 0.0
+        Ne = p[-1] if T is not None else N
+        return p[:5], Dl, Ne
 
     def resid(q):
-        Jm, Jl, kj, dj, dm = p0 * np.exp(q)
-        return _log_residual(two_mass_frf(f, Jm, Jl, N, kj, dj, dm), H, w)
+        (Jm, Jl, kj, dj, dm), Dl, Ne = unpack(q)
+        r = _log_residual(two_mass_frf(f, Jm, Jl, N, kj, dj, dm, Dl, Ne), H, w)
+        if T is None:
+            return r
+        return np.concatenate([r, _log_residual(
+            two_mass_transmissibility(fT, Jl, kj, dj, Dl, Ne), Tb, twb)])
 
-    sol = optimize.least_squares(resid, np.zeros(5), method='trf', x_scale=1.0,
+    sol = optimize.least_squares(resid, np.zeros(p0.size), method='trf', x_scale=1.0,
                                  bounds=(-40.0, 40.0), xtol=1e-14, ftol=1e-14, gtol=1e-14,
                                  max_nfev=2000)
-    Jm, Jl, kj, dj, dm = p0 * np.exp(sol.x)
-    err = _errors(two_mass_frf(f, Jm, Jl, N, kj, dj, dm), H)
+    (Jm, Jl, kj, dj, dm), Dl, Ne = unpack(sol.x)
+    err = _errors(two_mass_frf(f, Jm, Jl, N, kj, dj, dm, Dl, Ne), H)
     return TwoMassFit(float(Jm), float(Jl), N, float(kj), float(dj), float(dm), band,
-                      n_points=int(f.size), message=str(sol.message), **err)
+                      n_points=int(f.size), message=str(sol.message), Dl=float(Dl),
+                      Ne=float(Ne), sources='motor+load' if T is not None else 'motor', **err)
 
 
 # -------------------------------------------------------------------- damped inertia (eq 3.17)

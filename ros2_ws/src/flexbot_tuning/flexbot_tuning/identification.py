@@ -33,8 +33,9 @@ by their Table 2.1 loops gives the same -32 / -39 / -69 % and -4 / -6 / -21 %, s
 is the cause, not the estimator).  M23 depends on q3 alone and vanishes at q3 = -1.595 rad in
 the nominal model (coupling 0.02 at -1.6 rad; the off-diagonal terms to J1 stay below 0.03);
 there the same linear model puts the eq 2.7 fits of J2 and J3 within 0.7 % of the truth's eq
-2.7 values (measured on the stack: J2 -0.5 / -1.9 %, k_2 -11 %, which the coupling no longer
-explains: README; J3 within 0.2 %).  The price: J2's load inertia is 28.9 instead of 63.6
+2.7 values (measured on the stack with eq 2.7 alone: J2 -0.5 / -1.9 %, k_2 -11 %, which the
+coupling does not explain: the load side's friction and the reducer's transmission error do,
+see Fits; J3 within 0.2 %).  The price: J2's load inertia is 28.9 instead of 63.6
 kg m^2 (its nominal modes move from 14.7 / 19.7 Hz to 21.8 / 25.4 Hz, still below the
 wrist's; J_l / (N^2 J_m) falls to 0.36, so k_2 becomes sensitive to the resonance), and J2's
 gravity torque drops from 417 to 272 N m (J3: 31 N m, still one-signed).  A goal may name
@@ -47,8 +48,8 @@ consecutive servo iterations ("blocks", default about 15 s each) that together s
 the same logarithmic rate: block i sweeps its share [f_i, f_i+1] at full amplitude, extended by
 a raised-cosine fade of ``fade`` seconds and a margin of 1 s at full amplitude at both ends
 (the sweep continues at the same rate through them; the margins are not analysed, so the H1
-segments stay clear of the fades and of the record's end, where the response would ring on).  Why: (1) J1 runs
-with K_p = K_v = 0 (Table 2.1) and drifts: with 4 N m its position wanders by 0.1 rad in 20 s
+segments stay clear of the fades and of the record's end, where the response would ring on).
+Why: (1) J1 runs with K_p = K_v = 0 (Table 2.1) and drifts: with 4 N m its position wanders by 0.1 rad in 20 s
 and a 180 s chirp would hit the servo's 0.2 rad abort; every block starts from the servo's
 reset at the posture.  (2) Feedback and cancel per block (the action's contract), and the
 signals of one block (about 10 MB) instead of 160 MB in one service response.  Each block's FRF
@@ -74,8 +75,23 @@ closed_loop.open_loop(output='velocity_bd') and frf.sampled_to_continuous remove
 difference and the hold: the continuous u -> dtheta_m of eq 2.7.
 
 **Fits**: J1-J3 eq 2.7 (fitting.fit_two_mass, N from the nominal model, band default 2-30 Hz,
-weights |H| / std of the estimate, bins below coherence 0.8 dropped); J4-J6 the damped inertia
-of eq 3.17 (fitting.fit_damped_inertia, 1-8 Hz) with the frequency up to which it holds.
+weights |H| / std of the estimate, bins below coherence 0.8 dropped) with two terms of eqs
+2.9-2.10 that eq 2.7 leaves out and that biased k_2 by -10.5 % (README): the load side's
+damping to ground D_l (its viscous friction and the describing function of its Coulomb friction,
+15 N m at J2 against a spring damping of a few hundred N m s/rad: alone -4 % on k_2, measured
+on a sim run without transmission error), and the load side's effective ratio N_e.  Why N_e:
+the RV reducer's transmission error q~ = A sin(h theta + phi) (eq 2.1, h = 8) changes the
+deflection theta/N - q - q~ by 1/N - A h cos(h theta + phi) per motor radian; in the blocks
+that hold the modes the motor moves by a few hundredths of a radian, so the load sees a ratio
+N_e fixed by the posture (J2 at its posture: up to 1.09 N), while eq 2.10 feeds the reducer
+torque back with 1/N.  The motor side then shows k_j / (N N_e) and no fit of u -> dtheta_m
+alone can tell N_e from k_j (-6 % on k_2).  The load side's record (the sim's ground truth,
+IterationSignals.load_position) gives the transmissibility theta_l / theta_m, which is fitted
+together with u -> dtheta_m below 0.8 x the antiresonance (T_BELOW; there it is
+N_e^-1 / (1 - (w/w_a)^2) whatever the amplitude-dependent friction does to the notch) and
+separates them.  Without a load record the fit is the motor side's alone.  J4-J6 the damped
+inertia of eq 3.17 (fitting.fit_damped_inertia, 1-8 Hz) with the frequency up to which it
+holds.
 
 **Step** (sec 5.3): the motor-side step of sec 5.4 (0.2 rad on the joint in ``rise`` s, hold
 ``hold`` s, back) in pid mode; flexbot_tuning.step_id on the free decay during the hold, from two
@@ -121,6 +137,7 @@ DECOUPLED_Q3 = -1.6                # rad: J2/J3 identification posture (module d
 TONE_EXCURSION = 0.1               # rad, load side: predicted excursion bound of a tone
 TWO_MASS_BAND = (2.0, 30.0)
 INERTIA_BAND = (1.0, 8.0)
+T_BELOW = 0.8                      # transmissibility fitted below 0.8 x the antiresonance
 
 
 def default_frequencies(f_start=1.5, f_end=40.0, count=24):
@@ -433,7 +450,10 @@ def check_record(rec: Record, what='record'):
 class FrfEstimate:
     """Closed-loop u_ref -> encoder velocity (G_cl, sampled), the open-loop u -> dtheta_m (G,
     continuous), coherence (sweep) or 1 - 10^(-snr/10) (sine by sine), the standard error of
-    G_cl, per point; method 'sweep' or 'sine_by_sine'."""
+    G_cl, per point; method 'sweep' or 'sine_by_sine'; ``T`` the transmissibility
+    theta_l / theta_m from the load side's record (the sim's ground truth) when the records
+    hold it (None otherwise): the ratio of u_ref -> theta_l to u_ref -> theta_m, in which the
+    loop cancels (both are driven by the same applied torque)."""
     f: np.ndarray
     G_cl: np.ndarray
     G: np.ndarray
@@ -441,6 +461,8 @@ class FrfEstimate:
     std: np.ndarray
     method: str
     blocks: list = field(default_factory=list)
+    T: np.ndarray | None = None             # theta_l / theta_m (load side measured), per point
+    T_coherence: np.ndarray | None = None   # coherence (sweep) or 1 - 10^(-snr/10) of theta_l
 
 
 def _excited_band(u, dt, level=0.9, margin=DEFAULT_MARGIN):
@@ -503,17 +525,28 @@ def _to_open_loop(f, G_cl, C, dt):
     return frf.sampled_to_continuous(f, P, dt, output='velocity_bd')
 
 
+def _has_load(rec: Record, j) -> bool:
+    """The record holds the load side's position of joint j: every sample, finite, moving."""
+    q = rec.signals.get('load_position')
+    if q is None or np.shape(q)[0] != np.shape(rec.signals['time'])[0]:
+        return False
+    q = np.asarray(q)[:, j]
+    return bool(np.all(np.isfinite(q))) and float(np.ptp(q)) > 0.0
+
+
 def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAULT_SETTLE,
-                 frequencies=None, min_gap=20) -> FrfEstimate:
+                 frequencies=None, min_gap=20, with_load=True) -> FrfEstimate:
     """The FRF of joint ``j`` from the identification records (module docstring).  Sweep: the
     H1 estimate of each block inside its full-amplitude band; sine by sine: each tone (a run of
     non-zero excitation) analysed by frf.sine_by_sine_frf over its whole periods after
     ``settle`` s, at its frequency (``frequencies`` when they match the tones in number, else
-    read from the excitation)."""
+    read from the excitation).  ``with_load`` (and every record holding the load side's
+    position): also the transmissibility theta_l / theta_m (FrfEstimate.T)."""
     if not records:
         raise ValueError('no identification iteration to estimate from')
-    fs, gcl, coh, std, blocks = [], [], [], [], []
+    fs, gcl, coh, std, blocks, tr, tcoh = [], [], [], [], [], [], []
     tones = []
+    load = with_load and all(_has_load(r, j) for r in records)
     for r in records:
         u = np.asarray(r.signals['excitation'])[:, j]
         v = np.asarray(r.signals['motor_velocity'])[:, j]
@@ -522,12 +555,22 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             lo, hi = _excited_band(u, dt)
             nper = int(round(1.0 / (resolution * dt)))
             nper = min(nper, u.size // 2)
-            F = frf.h1_frf(u, v, dt, nperseg=nper, band=(lo, hi))
+            y = v if not load else np.column_stack([
+                v, np.asarray(r.signals['motor_position'])[:, j],
+                np.asarray(r.signals['load_position'])[:, j]])
+            F = frf.h1_frf(u, y, dt, nperseg=nper, band=(lo, hi))
             blocks.append({'band': (lo, hi), 'n_points': int(F.f.size)})
             fs.append(F.f)
-            gcl.append(F.H)
-            coh.append(F.coherence)
-            std.append(F.std)
+            if load:
+                gcl.append(F.H[:, 0])
+                coh.append(F.coherence[:, 0])
+                std.append(F.std[:, 0])
+                tr.append(F.H[:, 2] / F.H[:, 1])
+                tcoh.append(np.minimum(F.coherence[:, 1], F.coherence[:, 2]))
+            else:
+                gcl.append(F.H)
+                coh.append(F.coherence)
+                std.append(F.std)
         else:
             for a, b in _runs(u, min_gap):
                 tones.append((r, a, b))
@@ -538,11 +581,14 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
         for n, i in enumerate(order):
             nxt = blocks[order[n + 1]]['band'][0] if n + 1 < len(order) else np.inf
             m = fs[i] < nxt
-            keep.append((fs[i][m], gcl[i][m], coh[i][m], std[i][m]))
+            keep.append((fs[i][m], gcl[i][m], coh[i][m], std[i][m]) +
+                        ((tr[i][m], tcoh[i][m]) if load else ()))
         f = np.concatenate([k[0] for k in keep])
         G_cl = np.concatenate([k[1] for k in keep])
         c = np.concatenate([k[2] for k in keep])
         s = np.concatenate([k[3] for k in keep])
+        T = np.concatenate([k[4] for k in keep]) if load else None
+        tc = np.concatenate([k[5] for k in keep]) if load else None
     else:
         if not tones:
             raise ValueError('the records hold no excitation tone')
@@ -562,19 +608,30 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             seg = {'freq_hz': [ft], 'start': np.array([start]), 'stop': np.array([stop])}
             v = np.asarray(r.signals['motor_velocity'])[:, j]
             u_all = np.asarray(r.signals['excitation'])[:, j]
-            F = frf.sine_by_sine_frf(u_all, v, r.dt, seg)
+            y = v if not load else np.column_stack([
+                v, np.asarray(r.signals['motor_position'])[:, j],
+                np.asarray(r.signals['load_position'])[:, j]])
+            F = frf.sine_by_sine_frf(u_all, y, r.dt, seg)
+            H0 = F.H[0] if not load else F.H[0, 0]
+            snr = np.atleast_1d(F.snr_db[0])
             f_l.append(ft)
-            g_l.append(F.H[0])
-            c_l.append(1.0 - 10 ** (-F.snr_db[0] / 10))
-            s_l.append(F.std[0])
-            blocks.append({'frequency': ft, 'snr_db': float(F.snr_db[0])})
+            g_l.append(H0)
+            c_l.append(1.0 - 10 ** (-snr[0] / 10))
+            s_l.append(np.atleast_1d(F.std[0])[0])
+            if load:
+                tr.append(F.H[0, 2] / F.H[0, 1])
+                tcoh.append(1.0 - 10 ** (-min(snr[1], snr[2]) / 10))
+            blocks.append({'frequency': ft, 'snr_db': float(snr[0])})
         o = np.argsort(f_l)
         f, G_cl = np.asarray(f_l)[o], np.asarray(g_l)[o]
         c, s = np.asarray(c_l)[o], np.asarray(s_l)[o]
+        T = np.asarray(tr)[o] if load else None
+        tc = np.asarray(tcoh)[o] if load else None
     rec0 = records[0]
     C = _controller(rec0, j, f)
     G = _to_open_loop(f, G_cl, C, rec0.dt)
-    return FrfEstimate(f, G_cl, G, np.clip(c, 0, 1), s, method, blocks)
+    return FrfEstimate(f, G_cl, G, np.clip(c, 0, 1), s, method, blocks, T,
+                       None if tc is None else np.clip(tc, 0, 1))
 
 
 @dataclass
@@ -608,7 +665,14 @@ class Result:
 
 def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE):
     """Eq 2.7 (J1-J3) or eq 3.17 (J4-J6) fitted to the open-loop estimate: returns
-    (model_name, names, values, units, residual [dB], resonances, antiresonances, fit)."""
+    (model_name, names, values, units, residual [dB], resonances, antiresonances, fit).
+
+    J1-J3 (module docstring, Fits): eq 2.7 with the load side's damping to ground D_l, and,
+    when the estimate holds the load side's transmissibility, fitted together with it and the
+    load side's effective ratio N_e (fitting.two_mass_frf); the motor-only fit (nominal N, as
+    eq 2.7 alone can) is reported beside it as k_j_motor.  The resonance reported is eq 2.7's
+    of the fitted parameters (nominal N: the truth's eq 2.7 is judged the same way); the
+    resonance the joint shows at the posture is resonance_local."""
     f, G = est.f, est.G
     good = (est.coherence >= min_coherence) & np.isfinite(G) & (G != 0)
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -618,10 +682,28 @@ def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE)
         w = np.where(good, 1.0, 0.0)           # few points: equal weights
     if j in FLEXIBLE:
         b = band or TWO_MASS_BAND
-        fit = fitting.fit_two_mass(f, np.where(good, G, 1.0), N, band=b, weights=w)
-        names = ['J_m', 'J_l', 'k_j', 'd_j', 'd_m', 'N', 'J_m+J_l/N^2']
-        values = [fit.Jm, fit.Jl, fit.kj, fit.dj, fit.dm, fit.N, fit.reduced_inertia]
-        units = ['kg*m^2', 'kg*m^2', 'N*m/rad', 'N*m*s/rad', 'N*m*s/rad', '1', 'kg*m^2']
+        H = np.where(good, G, 1.0)
+        motor = fitting.fit_two_mass(f, H, N, band=b, weights=w, load_damping=True)
+        fit = motor
+        if est.T is not None:
+            # the load side's ratio only below the antiresonance (T_BELOW of the motor-only
+            # fit's): there T is N_e^-1 / (1 - (w / w_a)^2) whatever the damping, which the
+            # friction makes amplitude dependent near the modes (J1: the fit then traded N_e
+            # for the notch's depth, k_1 +7 %)
+            tw = np.where((est.T_coherence >= min_coherence) &
+                          (f <= T_BELOW * motor.f_antiresonance), w, 0.0)
+            x0 = [motor.Jm, motor.Jl, motor.kj, motor.dj, motor.dm]
+            try:
+                fit = fitting.fit_two_mass(f, H, N, band=b, weights=w, x0=x0,
+                                           load_damping=True, T=est.T, T_weights=tw)
+            except ValueError:
+                fit = motor            # too few load-side points below the antiresonance
+        names = ['J_m', 'J_l', 'k_j', 'd_j', 'd_m', 'N', 'J_m+J_l/N^2', 'D_l', 'N_e',
+                 'resonance_local', 'k_j_motor', 'J_l_motor']
+        values = [fit.Jm, fit.Jl, fit.kj, fit.dj, fit.dm, fit.N, fit.reduced_inertia, fit.Dl,
+                  fit.Ne, fit.f_resonance_local, motor.kj, motor.Jl]
+        units = ['kg*m^2', 'kg*m^2', 'N*m/rad', 'N*m*s/rad', 'N*m*s/rad', '1', 'kg*m^2',
+                 'N*m*s/rad', '1', 'Hz', 'N*m/rad', 'kg*m^2']
         return ('two_mass', names, values, units, fit.rms_db, [fit.f_resonance],
                 [fit.f_antiresonance], fit)
     b = band or INERTIA_BAND
@@ -728,11 +810,14 @@ def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_
     if j in FLEXIBLE:
         fit = res.fit
         res.k_j, res.d_j = fit.kj, fit.dj
-        res.message = (f'{spec_joint} {method}: {est.f.size} points; eq 2.7 fit '
-                       f'{fit.band[0]:g}-{fit.band[1]:g} Hz: antiresonance '
-                       f'{fit.f_antiresonance:.3f} Hz, resonance {fit.f_resonance:.3f} Hz, '
-                       f'k_j {fit.kj:.4g} N m/rad, J_l {fit.Jl:.4g} kg m^2, residual '
-                       f'{fit.rms_db:.2f} dB RMS')
+        v = dict(zip(res.parameter_names, res.parameter_values))
+        res.message = (f'{spec_joint} {method}: {est.f.size} points; eq 2.7 (+ D_l) fit '
+                       f'{fit.band[0]:g}-{fit.band[1]:g} Hz, {fit.sources}: antiresonance '
+                       f'{fit.f_antiresonance:.3f} Hz, resonance {fit.f_resonance:.3f} Hz '
+                       f'(at the posture {fit.f_resonance_local:.3f}), k_j {fit.kj:.4g} N m/rad, '
+                       f'J_l {fit.Jl:.4g} kg m^2, D_l {fit.Dl:.3g} N m s/rad, N_e/N '
+                       f'{fit.Ne / fit.N:.4f}, residual {fit.rms_db:.2f} dB RMS; motor side '
+                       f'alone k_j {v["k_j_motor"]:.4g}')
     else:
         fit = res.fit
         res.message = (f'{spec_joint} {method}: {est.f.size} points; eq 3.17 fit: J '

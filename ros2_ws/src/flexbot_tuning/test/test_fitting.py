@@ -9,7 +9,7 @@ from flexbot_description.linearize import (antiresonance_resonance, two_mass_par
                                            two_mass_tf)
 from flexbot_description.params import load_robot_params
 from flexbot_tuning.fitting import (fit_damped_inertia, fit_rational, fit_two_mass, modes,
-                                    two_mass_frf)
+                                    two_mass_frf, two_mass_transmissibility)
 
 F = np.geomspace(0.5, 100.0, 300)
 S = 2j * np.pi * F
@@ -68,6 +68,47 @@ def test_two_mass_fit_with_one_percent_noise(nominal, j):
     assert abs(fit.f_antiresonance / fa - 1) < 2e-3 and abs(fit.f_resonance / fr - 1) < 2e-3
     # the residual is the noise: 1 % per component ~ 0.12 dB RMS
     assert 0.05 < fit.rms_db < 0.2
+
+
+def test_extended_model_reduces_to_eq_2_7(nominal):
+    tm = nominal[1]
+    H = two_mass_tf(tm, 'dtheta_m/u')(S)
+    assert np.allclose(two_mass_frf(F, tm.Jm, tm.Jl, tm.N, tm.kj, tm.dj, tm.dm, 0.0, tm.N), H,
+                       rtol=1e-10)
+    # the general branch (a D_l too small to matter) is the same formula
+    assert np.allclose(two_mass_frf(F, tm.Jm, tm.Jl, tm.N, tm.kj, tm.dj, tm.dm, 1e-12), H,
+                       rtol=1e-9)
+    T = two_mass_transmissibility(F, tm.Jl, tm.kj, tm.dj, 0.0, tm.N)
+    assert np.allclose(T, two_mass_tf(tm, 'theta_l/u')(S) / two_mass_tf(tm, 'theta_m/u')(S),
+                       rtol=1e-9)
+
+
+@pytest.mark.parametrize('j', [0, 1, 2])
+def test_load_damping_and_ratio_from_motor_and_load(nominal, j):
+    """J2's case on the stack (README): a load-side damping to ground and an effective ratio
+    N_e = 1.07 N (the transmission error's slope at the posture).  The motor side alone, with
+    the nominal N, cannot tell N_e from k_j; with the transmissibility below the antiresonance
+    the fit gets every parameter back."""
+    tm = nominal[j]
+    Dl, Ne = 0.8 * tm.dj, 1.07 * tm.N
+    p = (tm.Jm, tm.Jl, tm.N, tm.kj, tm.dj, tm.dm, Dl, Ne)
+    H = two_mass_frf(F, *p)
+    T = two_mass_transmissibility(F, tm.Jl, tm.kj, tm.dj, Dl, Ne)
+    fa = np.sqrt(tm.kj / tm.Jl) / (2 * np.pi)
+    tw = (F <= 0.8 * fa).astype(float)
+    fit = fit_two_mass(F, H, tm.N, band=(1.0, 40.0), load_damping=True, T=T, T_weights=tw)
+    assert fit.sources == 'motor+load'
+    got = [fit.Jm, fit.Jl, fit.kj, fit.dj, fit.dm, fit.Dl, fit.Ne]
+    np.testing.assert_allclose(got, [tm.Jm, tm.Jl, tm.kj, tm.dj, tm.dm, Dl, Ne], rtol=1e-6)
+    assert fit.rms_db < 1e-6
+    assert np.allclose(fit.frf(F), H, rtol=1e-6)
+    # the motor side alone fits the curve exactly too, with k_j / (N N_e) in place of
+    # k_j / N^2: k_j and J_l off by N / N_e
+    motor = fit_two_mass(F, H, tm.N, band=(1.0, 40.0), load_damping=True)
+    assert motor.rms_db < 1e-4 and motor.Ne == tm.N and motor.sources == 'motor'
+    assert motor.kj == pytest.approx(tm.kj * tm.N / Ne, rel=1e-4)
+    with pytest.raises(ValueError, match='one value per frequency'):
+        fit_two_mass(F, H, tm.N, T=T[:-1])
 
 
 def test_two_mass_fit_ignores_points_outside_its_band(nominal):

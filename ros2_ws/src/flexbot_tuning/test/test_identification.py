@@ -193,6 +193,43 @@ def test_sweep_estimate_recovers_eq_2_7(params):
     assert np.percentile(e, 90) < 0.5
 
 
+def test_sweep_with_the_load_side_fits_both(params):
+    """The record's load position (eq 2.4 through the same loop): the transmissibility is
+    estimated beside u -> dtheta_m and fitted with it; on this linear plant N_e comes out as
+    N and the parameters as the model's."""
+    tm, g, num, den = loop(params)
+    Pm = control.c2d(two_mass_tf(tm, 'theta_m/u'), DT, 'zoh')
+    Pl = control.c2d(two_mass_tf(tm, 'theta_l/u'), DT, 'zoh')
+    S = control.feedback(1, discrete_pid_tf(1.0, 0.05, 0.0, DT) * Pm)       # u_ref -> u
+    s = idf.make_spec({'joint': 'joint_1', 'f_start': 2.0, 'f_end': 40.0, 'duration': 90.0},
+                      params, DT)
+    recs = []
+    for b in idf.plan_blocks(s, DT):
+        ex = b.excitation
+        u = sine_sweep(ex['f_start'], ex['f_end'], 1.0, ex['duration'], DT, 'logarithmic',
+                       fade=ex['fade']).u
+        rec = record(u, g, num, den)
+        _, ua = control.forced_response(S, T=np.arange(u.size) * DT, U=u)
+        _, ql = control.forced_response(Pl, T=np.arange(u.size) * DT, U=ua)
+        rec.signals['load_position'][:, 0] = ql
+        recs.append(rec)
+    est = idf.estimate_frf(recs, 0, 'sweep')
+    assert est.T is not None and est.T.shape == est.f.shape
+    T = np.asarray((two_mass_tf(tm, 'theta_l/u') / two_mass_tf(tm, 'theta_m/u'))(
+        2j * np.pi * est.f)).reshape(-1)
+    lo = est.f < 6.0
+    e = np.abs(idf.db(est.T[lo] / T[lo]))
+    assert np.median(e) < 0.03 and e.max() < 0.5         # (a block's edge bins)
+    res = idf.identify(recs, 'joint_1', 'sweep', tm.N)
+    assert res.fit.sources == 'motor+load'
+    assert res.parameter('N_e') == pytest.approx(tm.N, rel=0.01)
+    assert res.k_j == pytest.approx(tm.kj, rel=0.03)
+    assert res.parameter('J_l') == pytest.approx(tm.Jl, rel=0.03)
+    # without the load channel: the motor side's fit alone, N_e = N by construction
+    motor = idf.estimate_frf(recs, 0, 'sweep', with_load=False)
+    assert motor.T is None
+
+
 def test_sine_by_sine_estimate(params):
     tm, g, num, den = loop(params)
     freqs = [3.0, 7.0, 12.0, 25.0]
