@@ -28,17 +28,26 @@ Use (the tuner node's view)::
 
 Scaling (D_k of eq 3.2).  The text uses D_k = I, but Kp (~10), Kv (~0.2) and Ki (~0.1) differ by
 two orders.  Costs are normalised by J(x_1) and gains measured in units u_i: the step is eq 3.2
-with D = I in (x/u, J/J(x_1)), i.e. in the gains themselves D_k = diag(u)^2 / J(x_1), positive
-definite.  ``scaling='amplitude'`` (default): u_i = a_i x_1,i, the gain's perturbation amplitude
-(a_i = 0.1 relative: "10 % of their initial value", sec 3.7); ``'relative'``: u_i = x_1,i.  Why
+with D = c_k I in (x/u, J/J(x_1)), i.e. in the gains themselves D_k = c_k diag(u)^2 / J(x_1),
+positive definite.  ``scaling='amplitude'``: u_i = a_i x_1,i, the gain's perturbation amplitude
+(a_i = 0.1 relative: "10 % of their initial value", sec 3.7), c_k = 1; ``'relative'``:
+u_i = x_1,i, c_k = 1; ``'adaptive'`` (default): the amplitude unit with the factor c_k of
+:class:`AdaptiveScale` (1 at the start, doubled after a window of updates in a consistent
+direction whose log-slope did not fall, halved on a reversal, a falling log-slope, a step the
+barrier or the sampled check cut, and reset on an unstable iteration; 1/64 <= c_k <= 16).  Why
 the amplitude unit: the centre moves once per iteration while the sliding-window estimate only
 renews 1/N of its data per iteration, so the loop gain per iteration alpha lambda(Hessian in
 units u) must stay well below 1/N; in amplitude units a Hessian of order 1 in relative gains
 becomes a^2 = 0.01 and alpha_0 = 0.5 converges (test: a quadratic of relative Hessian ~3
 converges in ~300 iterations), while in relative units alpha_0 = 0.5 moves gains by tens of
-percent per iteration and the delayed loop oscillates.  ``gradient_relative`` is always
-d(J/J(x_1))/d(x/x_1).  The barrier (sec 3.4) enters the same normalisation, B/J(x_1), with its
-analytic gradient (eq 3.15), computed apart from the measured cost's gradient.
+percent per iteration and the delayed loop oscillates.  Why c_k: with c_k = 1 one update moves
+a gain by alpha a^2 g = 0.005 g of x_1 (g the relative gradient), so a cost that keeps falling
+far beyond the initial gains (the sim's arc costs, README) is followed at 0.5-1 % per update;
+c_k lets the step grow where the estimate shows the descent is far from a minimum, and only
+there: see :class:`AdaptiveScale` for the rule and the bound set by the estimator's lag.
+``gradient_relative`` is always d(J/J(x_1))/d(x/x_1).  The barrier (sec 3.4) enters the same
+normalisation, B/J(x_1), with its analytic gradient (eq 3.15), computed apart from the measured
+cost's gradient.
 
 Gradient estimators (``method``):
 * ``'demodulation'`` (default, the text's Fig 3.1): band-pass p_i (eq 3.5, scipy.signal.lfilter
@@ -77,7 +86,7 @@ DEFAULT_B = 0.1            # band-pass design variable b of eq 3.5 (sec 3.2)
 DEFAULT_AMPLITUDE = 0.1    # relative perturbation amplitude (sec 3.7: 10 % of the initial value)
 DEFAULT_WINDOW = 20        # N of eq 3.8: ~3 periods of the slowest default perturbation (6.8 it.)
 METHODS = ('demodulation', 'regression')
-SCALINGS = ('amplitude', 'relative')
+SCALINGS = ('adaptive', 'amplitude', 'relative')
 DELAYS = ('phase', 'one_step', 'none')
 
 
@@ -381,6 +390,113 @@ class GradientEstimator:
         return out
 
 
+# ------------------------------------------------------------ D_k: the adaptive scale factor
+class AdaptiveScale:
+    """The factor c_k of D_k = c_k diag(a x_1)^2 / J(x_1) (module docstring, ``'adaptive'``).
+
+    The gradient estimate lags the centre: the band-pass of eq 3.5 settles with a time constant
+    2/(b omega_i) ~ 22 iterations and the window of eq 3.8 averages the last N = 20, so an
+    estimate describes where the centre was some 20-30 iterations ago.  A descent with that
+    delay stays stable only while its loop gain per iteration (alpha c_k lambda of the Hessian
+    in amplitude units) is small against 1/delay, so c_k may grow only where the curvature
+    along the path is small against the slope, i.e. where the cost falls by a steady
+    factor per step.  The evidence used, per update k (after the window is full):
+
+    * the unit descent direction d_k (the scaled combined gradient of eq 3.11, cost and
+      barrier) and the log-slope s_k = ||dJ/d(x/x_1)|| / Jbar_k, where Jbar_k is the mean
+      measured cost of the last ``level`` iterations (one period of the slowest perturbation:
+      the perturbation's linear terms mostly cancel in it).  Near a minimum s_k falls (the
+      gradient vanishes while J does not); on a cost that keeps falling by a steady factor
+      (J ~ prod x_i^-p_i) s_k stays constant;
+    * **reversal**: d_k . d_(k-L) < 0 with L = ``reversal_lag`` (half the window): the path
+      crossed a minimum along the direction it took L updates ago -> c halves;
+    * **falling slope**: s_k < ``fall`` s_(k-N) (N = ``period``, the estimator's window) since
+      the last change -> c halves (approaching a minimum; the delayed loop would overshoot);
+    * **consistent**: N updates since the last change, d_k . d_(k-N) > ``consistent`` and
+      s_k >= ``keep`` s_(k-N) -> c doubles (up to ``c_max``).  One doubling per window at most:
+      faster growth outruns the estimator's lag (measured on the quadratic bowl of the tuner's
+      tests, optimum at Table 3.1's final gains: doubling every 10 updates ends 65 iterations
+      at 476 instead of 314 and diverges over 300; the default rule converges there as the
+      amplitude scaling does);
+    * :meth:`cut` (the step-size tree had to shorten the step for the barrier's domain [3] or
+      the servo's sampled check [4], or refused it) halves c; :meth:`reset` (an unstable or
+      refused iteration: the estimator restarts) sets c back to min(c, 1) and forgets the
+      history.
+    c stays within [``c_min``, ``c_max``]; each change is reported (``last_change``).
+    The rule is ours: the text has D_k = I and does not adapt it (Fig 3.4 is not in the text)."""
+
+    def __init__(self, period: int = DEFAULT_WINDOW, reversal_lag: Optional[int] = None,
+                 level: int = 7, grow: float = 2.0, c_max: float = 16.0,
+                 c_min: float = 1.0 / 64.0, consistent: float = 0.9, keep: float = 0.8,
+                 fall: float = 0.5):
+        if int(period) != period or period < 2:
+            raise ValueError(f'period must be an integer >= 2, got {period!r}')
+        self.period = int(period)
+        lag = self.period // 2 if reversal_lag is None else reversal_lag
+        if int(lag) != lag or not 1 <= lag <= self.period:
+            raise ValueError(f'reversal_lag must be an integer in 1..period, got {lag!r}')
+        self.reversal_lag = int(lag)
+        if int(level) != level or level < 1:
+            raise ValueError(f'level must be an integer >= 1, got {level!r}')
+        self.level = int(level)
+        self.grow = _scalar(grow, 'grow', lo=1.0)
+        self.c_max = _scalar(c_max, 'c_max', lo=0.0)
+        self.c_min = _scalar(c_min, 'c_min', lo=0.0, hi=self.c_max, hi_open=False)
+        self.consistent = _scalar(consistent, 'consistent', lo=-1.0, hi=1.0, lo_open=False,
+                                  hi_open=False)
+        self.keep = _scalar(keep, 'keep', lo=0.0, lo_open=False)
+        self.fall = _scalar(fall, 'fall', lo=0.0, lo_open=False)
+        if not 1.0 >= self.c_min:
+            raise ValueError(f'c_min must be <= 1 (c starts at 1), got {self.c_min}')
+        self.c = 1.0
+        self.last_change = ''
+        self._dirs: list = []
+        self._slopes: list = []
+        self._since = 0            # updates since the last change of c
+
+    def reset(self):
+        """An estimator restart: c <- min(c, 1), the history forgotten."""
+        self.c = min(self.c, 1.0)
+        self._dirs, self._slopes, self._since = [], [], 0
+        self.last_change = 'reset'
+
+    def cut(self):
+        """The step-size tree shortened or refused the step: c halves."""
+        self._set(self.c / self.grow, 'cut by the step-size tree')
+
+    def _set(self, c, why):
+        c = float(min(max(c, self.c_min), self.c_max))
+        if c != self.c:
+            self.c = c
+            self.last_change = why
+        self._since = 0
+
+    def update(self, direction, slope: float) -> float:
+        """One update's evidence: ``direction`` the scaled descent direction (any length),
+        ``slope`` the log-slope s_k.  Returns c_k for this update."""
+        d = np.asarray(direction, dtype=float).ravel()
+        nrm = float(np.linalg.norm(d))
+        self.last_change = ''
+        if not (np.isfinite(nrm) and nrm > 0 and np.isfinite(slope)):
+            return self.c
+        self._dirs.append(d / nrm)
+        self._slopes.append(float(slope))
+        del self._dirs[:-(self.period + 1)], self._slopes[:-(self.period + 1)]
+        self._since += 1
+        k = len(self._dirs) - 1
+        L, N = self.reversal_lag, self.period
+        if k >= L and self._dirs[k] @ self._dirs[k - L] < 0:
+            self._set(self.c / self.grow, f'reversal (d_k . d_(k-{L}) < 0)')
+        elif (self._since >= N and k >= N
+              and self._slopes[k] < self.fall * self._slopes[k - N]):
+            self._set(self.c / self.grow, f'log-slope fell below {self.fall:g} of N updates ago')
+        elif (self._since >= N and k >= N
+              and self._dirs[k] @ self._dirs[k - N] > self.consistent
+              and self._slopes[k] >= self.keep * self._slopes[k - N]):
+            self._set(self.c * self.grow, f'consistent over {N} updates')
+        return self.c
+
+
 # ------------------------------------------------------------------------------ the seeker
 @dataclass
 class StepDecision:
@@ -420,6 +536,7 @@ class IterationRecord:
     updated: bool = False
     note: str = ''
     step_cuts: tuple = ()                         # StepDecision.cuts of the update
+    scale: Optional[float] = None                 # c_k of D_k used by the update (adaptive)
 
 
 class ExtremumSeeker:
@@ -434,7 +551,9 @@ class ExtremumSeeker:
     units (e.g. :class:`flexbot_tuning.barrier.Barrier`); ``step_rule``: a callable
     (x, direction, alpha0, alpha_r, predict) -> :class:`StepDecision`, where the candidate is
     x - alpha direction and predict(x_new) is the predicted combined objective (default
-    :func:`fixed_step`; :class:`flexbot_tuning.stepsize.StepSizeRule` applies Fig 3.4's tree).
+    :func:`fixed_step`; :class:`flexbot_tuning.stepsize.StepSizeRule` applies Fig 3.4's tree);
+    ``scaling``: D_k of eq 3.2, ``'adaptive'`` (default), ``'amplitude'`` or ``'relative'``
+    (module docstring); ``adaptive``: an :class:`AdaptiveScale` with other constants.
 
     Attributes for the node: ``x`` (centre x_k), ``gradient`` / ``gradient_relative`` (last
     estimate), ``barrier_value``, ``step_size``, ``history`` (list of :class:`IterationRecord`),
@@ -447,7 +566,7 @@ class ExtremumSeeker:
                  window: int = DEFAULT_WINDOW, method: str = 'demodulation',
                  delay: str = 'phase', alpha0: float = 0.5, alpha_r: float = 0.5,
                  barrier=None, step_rule: Optional[StepRule] = None,
-                 scaling: str = 'amplitude'):
+                 scaling: str = 'adaptive', adaptive: Optional[AdaptiveScale] = None):
         self.x1 = _vector(x1, 'x1', positive=True)
         P = self.x1.size
         if P % 3:
@@ -475,7 +594,13 @@ class ExtremumSeeker:
             raise ValueError(f'scaling must be one of {list(SCALINGS)}, got {scaling!r}')
         self.scaling = scaling
         # the unit of parameter i: x1_i ('relative') or a_i x1_i ('amplitude')
-        self.unit = self.x1 * (self.amplitudes if scaling == 'amplitude' else 1.0)
+        self.unit = self.x1 * (self.amplitudes if scaling != 'relative' else 1.0)
+        if adaptive is not None and not isinstance(adaptive, AdaptiveScale):
+            raise ValueError(f'adaptive must be an AdaptiveScale, got {type(adaptive).__name__}')
+        self.scale = None
+        if scaling == 'adaptive':
+            self.scale = adaptive if adaptive is not None else AdaptiveScale(window)
+        self._costs: list = []               # measured costs since the last restart (level)
         self.x = self.x1.copy()
         self.last_good = self.x1.copy()
         self.J1: Optional[float] = None      # J(x_1): the normalisation
@@ -515,6 +640,8 @@ class ExtremumSeeker:
             self._jref = cost
         if cost < self.best_cost:
             self.best, self.best_cost = gains.copy(), cost
+        self._costs.append(cost)
+        del self._costs[:-64]
         g_rel = self.estimator.update(self._m, (cost - self._jref) / self.J1)
         if g_rel is not None:
             g_rel = g_rel.copy()                                  # d(J/J1) / d(x/x1)
@@ -536,7 +663,13 @@ class ExtremumSeeker:
             gb = np.asarray(self.barrier.gradient(self.x), dtype=float)
             rec.barrier, rec.barrier_gradient = b_now, gb.copy()
             d_rel = d_rel + gb * self.unit / self.J1
-        direction = d_rel * self.unit      # absolute: x_new = x - alpha * direction
+        c = 1.0
+        if self.scale is not None:
+            level = float(np.mean(self._costs[-self.scale.level:]))
+            slope = float(np.linalg.norm(self.gradient * self.x1)) / max(level, 1e-300)
+            c = self.scale.update(d_rel, slope)
+            rec.scale = c
+        direction = c * d_rel * self.unit  # absolute: x_new = x - alpha * direction
         J_now = self._jref          # any constant: the rule compares predict(x_new) with predict(x)
         g_abs = self.gradient
 
@@ -550,6 +683,13 @@ class ExtremumSeeker:
         dec = self.step_rule(self.x.copy(), direction, self.alpha0, self.alpha_r, predict)
         rec.step_size, rec.step_exponent, rec.note = dec.alpha, dec.n, dec.reason
         rec.step_cuts = tuple(getattr(dec, 'cuts', ()))
+        if self.scale is not None:
+            why = self.scale.last_change
+            if not dec.accepted or any(c in ('[3]', '[4]') for c in rec.step_cuts):
+                self.scale.cut()
+                why = self.scale.last_change
+            if why:
+                rec.note = (f'{rec.note}; ' if rec.note else '') + f'D_k scale c {why}'
         self.step_size = dec.alpha
         if dec.accepted:
             self.x = np.asarray(dec.x, dtype=float).copy()
@@ -566,6 +706,9 @@ class ExtremumSeeker:
         self.x = self.last_good.copy()
         self.alpha0 *= self.alpha_r
         self.estimator.reset()
+        if self.scale is not None:
+            self.scale.reset()
+        self._costs = []
         self._m = 0
         self._jref = None
         self.n += 1

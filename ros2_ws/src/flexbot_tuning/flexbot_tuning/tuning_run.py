@@ -86,7 +86,7 @@ import numpy as np
 
 from .barrier import Barrier, choose_barrier_parameters, closed_loop_poles
 from .dob_barrier import DobBarrier
-from .esc import (DEFAULT_B, DEFAULT_WINDOW, PAPER_FREQUENCIES, ExtremumSeeker,
+from .esc import (DEFAULT_B, DEFAULT_WINDOW, PAPER_FREQUENCIES, SCALINGS, ExtremumSeeker,
                   check_independence, propose_frequencies)
 from .stepsize import StepSizeRule
 
@@ -300,6 +300,7 @@ class IterationReport:
     step_exponent: int = -1       # n_k of eq 3.16 of the update after it (-1: none tried)
     step_cuts: tuple = ()         # the tree's check that cut each smaller n ('[2]', '[3]', ..)
     small_gain: float = math.nan  # dob mode: eq 4.7's margin m of the gains run (largest joint)
+    scale: float = math.nan       # c_k of D_k in the update after it (adaptive scaling)
 
 
 @dataclass
@@ -361,7 +362,7 @@ class EscTuning:
     def __init__(self, config: TuneConfig, servo: ServoPort, models, dt: float = 5e-4,
                  barrier_points: int = 600, n_max: int = 12,
                  max_relative_step: Optional[float] = 0.1, outlier_ratio: float = 5.0,
-                 clock: Callable[[], float] = time.perf_counter):
+                 clock: Callable[[], float] = time.perf_counter, scaling: str = 'adaptive'):
         self.cfg = config
         self.servo = servo
         self.models = list(models)
@@ -372,6 +373,9 @@ class EscTuning:
         self.n_max = int(n_max)
         self.max_relative_step = max_relative_step
         self.outlier_ratio = float(outlier_ratio)
+        if scaling not in SCALINGS:
+            raise TuneError(f'scaling must be one of {list(SCALINGS)}, got {scaling!r}')
+        self.scaling = scaling                           # D_k of eq 3.2 (flexbot_tuning.esc)
         self.clock = clock
         self.history: list[IterationReport] = []
         self.seeker: Optional[ExtremumSeeker] = None
@@ -596,7 +600,8 @@ class EscTuning:
         self.seeker = ExtremumSeeker(self.x1, amplitudes=cfg.amplitudes,
                                      frequencies=cfg.frequencies, b=cfg.b, window=cfg.window,
                                      alpha0=cfg.alpha0, alpha_r=cfg.alpha_r,
-                                     barrier=self.barrier, step_rule=rule)
+                                     barrier=self.barrier, step_rule=rule,
+                                     scaling=self.scaling)
 
     def step(self) -> IterationReport:
         """Run the pending iteration; returns its report (also appended to ``history``)."""
@@ -626,6 +631,7 @@ class EscTuning:
         b_val = math.nan
         alpha = 0.0
         exponent, cuts = -1, ()
+        scale = math.nan
         small_gain = (max(bar.margins(x)) if isinstance(bar, DobBarrier) and ok
                       else math.nan)
         if status == OK and kind != 'initial' and self.seeker is not None:
@@ -662,6 +668,8 @@ class EscTuning:
                         self.refused += int(rec.step_exponent) + (0 if rec.updated else 1)
                         exponent = int(rec.step_exponent) + (0 if rec.updated else 1)
                         cuts = tuple(rec.step_cuts)
+                if rec.scale is not None:
+                    scale = float(rec.scale)
                 if rec.note:
                     note = rec.note
         else:
@@ -683,7 +691,7 @@ class EscTuning:
         rep = IterationReport(k, kind, x, centre, status, perf, b_val,
                               perf + b_val if status == OK else math.nan, alpha, self.refused,
                               note, load_perf, t_servo, step_exponent=exponent,
-                              step_cuts=cuts, small_gain=small_gain)
+                              step_cuts=cuts, small_gain=small_gain, scale=scale)
         rep.tuner_time = self.clock() - t_start - t_servo
         self.history.append(rep)
         return rep

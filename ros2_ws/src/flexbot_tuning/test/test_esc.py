@@ -138,3 +138,91 @@ def test_bad_input():
         s.tell(np.nan)
     with pytest.raises(ValueError, match='window'):
         esc.GradientEstimator([0.1], [1.0], window=1)
+
+
+# ---- D_k: the adaptive scale (flexbot_tuning.esc.AdaptiveScale)
+OPT_T31 = np.array([10.3, 0.35, 0.125])          # Table 3.1's final J1 gains
+
+
+def bowl(x):
+    """A bowl with its minimum at Table 3.1's final gains (the tuner tests' fake servo)."""
+    return 300.0 * (1.0 + 2.0 * np.sum(((x - OPT_T31) / X1) ** 2))
+
+
+def falling(x):
+    """A cost that keeps falling by a steady factor, J ~ prod x_i^-p_i (how the sim's arc costs
+    behave around Table 3.1's gains, README)."""
+    return 270.0 * np.prod((x / X1) ** -np.array([1.0, 1.6, 0.04]))
+
+
+def run_seeker(f, iterations, **kw):
+    s = esc.ExtremumSeeker(X1, **kw)
+    for _ in range(iterations - 1):
+        s.tell(f(s.next_parameters()))
+    return s
+
+
+def test_adaptive_scale_follows_a_steadily_falling_cost_farther():
+    fixed = run_seeker(falling, 65, scaling='amplitude')
+    adapt = run_seeker(falling, 65)                              # the default
+    assert adapt.scaling == 'adaptive' and adapt.scale.c >= 4.0
+    assert falling(adapt.x) < 0.8 * falling(fixed.x)             # 114 vs 161 measured
+    long = run_seeker(falling, 300)
+    assert falling(long.x) < 0.3 * falling(run_seeker(falling, 300, scaling='amplitude').x)
+    grew = [r for r in adapt.history if 'consistent over' in r.note]
+    assert grew and all(r.scale is not None for r in adapt.history[19:])
+
+
+def test_adaptive_scale_still_converges_in_a_bowl():
+    j_opt = bowl(OPT_T31)
+    for iterations, tol in ((65, None), (1000, 1e-3)):
+        adapt = run_seeker(bowl, iterations)
+        fixed = run_seeker(bowl, iterations, scaling='amplitude')
+        assert bowl(adapt.x) <= bowl(fixed.x) + 1e-6 * j_opt or tol is not None
+        if tol is not None:
+            assert bowl(adapt.x) - j_opt < tol * j_opt
+            np.testing.assert_allclose(adapt.x, OPT_T31, rtol=0.02)
+            assert adapt.scale.c < 1.0                          # shrunk near the minimum
+
+
+def test_adaptive_scale_rule():
+    sc = esc.AdaptiveScale(period=4, reversal_lag=2)
+    d = np.array([1.0, 0.5, 0.0])
+    for _ in range(4):
+        assert sc.update(d, 1.0) == 1.0                      # not a window yet
+    assert sc.update(d, 1.0) == 2.0 and 'consistent' in sc.last_change
+    for _ in range(3):
+        assert sc.update(d, 1.0) == 2.0                      # at most one doubling per window
+    assert sc.update(-d, 1.0) == 1.0 and 'reversal' in sc.last_change
+    sc.cut()
+    assert sc.c == 0.5
+    sc.reset()
+    assert sc.c == 0.5 and sc.last_change == 'reset'
+    s2 = esc.AdaptiveScale(period=4)
+    for k in range(5):
+        s2.update(d, 1.0 if k < 4 else 0.4)                   # the log-slope fell to 0.4
+    assert s2.c == 0.5 and 'log-slope' in s2.last_change
+    s3 = esc.AdaptiveScale(period=2, c_max=4.0)
+    for _ in range(20):
+        s3.update(d, 1.0)
+    assert s3.c == 4.0
+    for _ in range(20):
+        s3.cut()
+    assert s3.c == s3.c_min
+    assert sc.update([np.nan, 0, 0], 1.0) == sc.c and sc.update([0, 0, 0], 1.0) == sc.c
+
+
+def test_adaptive_scale_bad_input_and_unstable_reset():
+    for kw, word in ((dict(period=1), 'period'), (dict(reversal_lag=0), 'reversal_lag'),
+                     (dict(grow=1.0), 'grow'), (dict(c_min=2.0), 'c_min'),
+                     (dict(level=0), 'level'), (dict(consistent=2.0), 'consistent')):
+        with pytest.raises(ValueError, match=word):
+            esc.AdaptiveScale(**kw)
+    with pytest.raises(ValueError, match='scaling'):
+        esc.ExtremumSeeker(X1, scaling='newton')
+    with pytest.raises(ValueError, match='AdaptiveScale'):
+        esc.ExtremumSeeker(X1, adaptive=object())
+    s = run_seeker(falling, 65)
+    assert s.scale.c > 1.0
+    s.tell_unstable()
+    assert s.scale.c == 1.0 and s.alpha0 == 0.25
