@@ -219,6 +219,10 @@ class TunerNode(Node):
                                            'update (check [2] of the step-size tree; 0 = off)'))
         dp('outlier_ratio', 5.0, _desc('an ok iteration costing more than this times J(x_1) '
                                        'is treated as not ok'))
+        dp('scaling', 'adaptive', _desc('D_k of eq 3.2: adaptive (amplitude units with a factor '
+                                        'that grows while the descent is consistent, '
+                                        'flexbot_tuning.esc.AdaptiveScale), amplitude or '
+                                        'relative'))
         dp('inner_bandwidth', 50.0, _desc('default velocity-loop bandwidth of '
                                           'tuning/initial_gains [rad/s]'))
         dp('outer_bandwidth', 10.0, _desc('default position-loop bandwidth of '
@@ -289,7 +293,8 @@ class TunerNode(Node):
                             int(self.get_parameter('barrier_points').value),
                             max_relative_step=float(
                                 self.get_parameter('max_relative_step').value) or None,
-                            outlier_ratio=float(self.get_parameter('outlier_ratio').value))
+                            outlier_ratio=float(self.get_parameter('outlier_ratio').value),
+                            scaling=str(self.get_parameter('scaling').value))
             run.start()
         except (TuneError, ServoError, ValueError) as exc:
             result.success, result.message = False, f'goal refused, nothing changed: {exc}'
