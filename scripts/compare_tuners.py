@@ -14,7 +14,7 @@ best point), best cost over the run, iterations until 90 % of the run's improvem
 reached, non-ok and refused iterations, the gains recommended, wall time.
 
 Usage: scripts/compare_tuners.py [--joint 1] [--iterations 65] [--methods esc tpe cmaes nm spsa]
-       [--esc-alpha0 0.5 5] [--box 2] [--domain N]
+       [--esc-alpha0 0.5 5] [--esc-scaling adaptive amplitude] [--box 2] [--domain N]
 """
 import argparse
 import math
@@ -39,6 +39,10 @@ def main():
     ap.add_argument('--esc-alpha0', type=float, nargs='+', default=[0.5],
                     help='alpha_0 of eq 3.16 for the ESC run(s): one ESC run per '
                     'value (default the paper\'s 0.5)')
+    ap.add_argument('--esc-scaling', nargs='+', default=['adaptive'],
+                    choices=['adaptive', 'amplitude', 'relative'],
+                    help='D_k of eq 3.2 for the ESC run(s) (the tuner\'s scaling parameter; '
+                    'one ESC run per value and alpha_0; default adaptive)')
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS domain of the stack (default: a random one; scripts/reproduce '
                     'gives each job its own)')
@@ -59,10 +63,14 @@ def main():
     rows = []
     try:
         gear = [g.tuner.model(name).N]
-        runs = [(m, a0) for m in a.methods for a0 in (a.esc_alpha0 if m == 'esc' else [None])]
-        for m, alpha0 in runs:
+        from rclpy.parameter import Parameter
+        runs = [(m, a0, sc) for m in a.methods
+                for a0 in (a.esc_alpha0 if m == 'esc' else [None])
+                for sc in (a.esc_scaling if m == 'esc' else [None])]
+        for m, alpha0, scaling in runs:
             t0 = time.perf_counter()
             if m == 'esc':
+                g.tuner.set_parameters([Parameter('scaling', value=scaling)])
                 goal = Tune.Goal(joints=[name], task=f'arc:{name}', iterations=a.iterations,
                                  apply_final=False, alpha_0=float(alpha0))
                 goal.initial_gains = [JointGains(name=name, kp=x1[0], kv=x1[1], ki=x1[2])]
@@ -70,7 +78,8 @@ def main():
                 perf = np.array(r.performance_cost)
                 fin = r.final_gains[0]
                 rec = [fin.kp, fin.kv, fin.ki]
-                label = 'ESC (tuner node)' + ('' if alpha0 == 0.5 else f', alpha_0 {alpha0:g}')
+                label = (f'ESC (tuner node, D_k {scaling})'
+                         + ('' if alpha0 == 0.5 else f', alpha_0 {alpha0:g}'))
                 s = {'method': label, 'final': float(perf[-1]),
                      'first': float(perf[0]), 'best': float(np.nanmin(perf)),
                      'to_90': iterations_to_fraction(perf), 'non_ok': r.non_ok_iterations,
