@@ -19,7 +19,9 @@ record redrawn from the MCAP alone (`ros2 run flexbot_control bag plot`).
 The truth is read here only to judge the identification (the overlay and the error columns),
 as tests do; no node reads it. `--quick` shortens every step (the suite's test of this path).
 Ctrl-C at any point: the running goal is cancelled, the stack stops with the record finished and
-the report written for the steps done. A second demo while one runs takes another ROS domain.
+the report written for the steps done. A second demo while one runs takes another ROS domain,
+as does a demo finding FlexBot nodes on a domain (a stack no demo holds); the stack and the DOB
+study get SIGTERM when the demo dies, SIGKILL included (flexbot_runtime.orphans).
 """
 import argparse
 import fcntl
@@ -36,6 +38,8 @@ import time
 
 import numpy as np
 
+from flexbot_runtime.orphans import die_with_parent   # a SIGKILLed demo takes its stack along
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 TABLE_3_1_J1 = ((10.0, 0.2300, 0.1000), (10.293, 0.3493, 0.1257))
@@ -50,7 +54,9 @@ DOB_WORKERS = max(1, os.cpu_count() or 1)
 
 
 def _lock_domain(first):
-    """A ROS domain no other demo uses now (a lock file per domain): runs never mix."""
+    """A ROS domain no other demo uses now (a lock file per domain) and on which no FlexBot node
+    lives (a stack no running demo holds, e.g. one left by a killed run): runs never mix."""
+    from flexbot_runtime.orphans import describe, flexbot_nodes_on
     for domain in range(first, first + 20):
         fh = open(f'/tmp/flexbot-demo-domain-{domain}.lock', 'w')
         try:
@@ -58,8 +64,15 @@ def _lock_domain(first):
         except OSError:
             fh.close()
             continue
+        foreign = flexbot_nodes_on(domain).get(domain)
+        if foreign:
+            print(f'[demo] skipping ROS domain {domain}: FlexBot nodes no demo holds already '
+                  f'live on it ({describe(foreign)}; a stack left by a killed run?)', flush=True)
+            fh.close()
+            continue
         return domain, fh
-    raise SystemExit(f'[demo] domains {first}..{first + 19} are all taken by running demos')
+    raise SystemExit(f'[demo] domains {first}..{first + 19} are all taken by running demos or '
+                     'by FlexBot nodes no demo holds')
 
 
 def _lock_out(report_dir):
@@ -302,7 +315,8 @@ def step_dob(cfg, figs, report_dir, env, dob_domain):
                            '--per-decade', str(cfg['dob_per_decade']), '--refine', '0',
                            '--no-confirm', '--workers', str(DOB_WORKERS), '--json', js,
                            '--out', png,
-                           '--quiet'], env=env, capture_output=True, text=True, timeout=900)
+                           '--quiet'], env=env, capture_output=True, text=True, timeout=900,
+                          preexec_fn=die_with_parent())
     if proc.returncode != 0 or not os.path.isfile(js):
         raise RuntimeError(f'dob_range failed ({proc.returncode}): {proc.stdout[-400:]} '
                            f'{proc.stderr[-400:]}')
@@ -409,7 +423,7 @@ def main():
                               '--ros-args', '-p', f'tuner:output_dir:={figs}/raw',
                               '-p', f'identifier:record_dir:={figs}/raw'],
                              env=env, stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True)
+                             start_new_session=True, preexec_fn=die_with_parent())
     sections, timings = [], {}
     from flexbot_tuning.report import Section, missing_links, summary_text, write_report
     graph = None

@@ -3,7 +3,8 @@
 Each job is one of the project's table scripts (identification_table, table_3_1,
 compare_tuners, dob_range, stable_ranges, shaping_table) for one joint or case, run as its own
 process tree on a ROS domain of its own (one per job slot: the first ``--jobs`` domains from
-``--domain`` up that no demo or other reproduce holds, each held by the lock file
+``--domain`` up that no demo or other reproduce holds and on which no FlexBot node lives (a
+graph query: a stack left by a killed run is skipped with a log line), each held by the lock file
 /tmp/flexbot-demo-domain-<id>.lock that scripts/demo.py takes too; the job's stack is told its
 domain by ROS_DOMAIN_ID / FLEXBOT_ID_DOMAIN / --domain), so ``--jobs N`` of them run at once
 (default: one per CPU) without seeing each other; every job is deterministic for its seeds, so a
@@ -41,6 +42,8 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+
+from flexbot_runtime.orphans import die_with_parent
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -219,24 +222,46 @@ _running_lock = threading.Lock()
 _stopping = threading.Event()
 
 
-def lock_domains(first, n):
+def foreign_nodes(domains):
+    """{domain: [FlexBot nodes / services]} on those of ``domains`` where any lives now (a
+    graph query in a child process: rclpy stays out of this one)."""
+    proc = subprocess.run([PY, '-m', 'flexbot_runtime.orphans', *map(str, domains)],
+                          capture_output=True, text=True, timeout=120)
+    if proc.returncode != 0:
+        raise SystemExit(f'reproduce: the domain check failed: {proc.stderr[-800:]}')
+    return {int(k): v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
+
+
+def lock_domains(first, n, check=True):
     """The first ``n`` ROS domains from ``first`` up whose lock file
-    /tmp/flexbot-demo-domain-<id>.lock (scripts/demo.py's) nobody holds, each locked:
-    [(domain, open lock file)]; SystemExit when they run out."""
+    /tmp/flexbot-demo-domain-<id>.lock (scripts/demo.py's) nobody holds and on which no FlexBot
+    node lives (``check``: a stack no run holds, e.g. one left by a killed run, would answer
+    the jobs' calls), each locked: [(domain, open lock file)]; SystemExit when they run out."""
     held, d = [], first
     while len(held) < n:
-        if d > DOMAIN_MAX:
-            for _, fh in held:
+        new = []
+        while len(held) + len(new) < n:
+            if d > DOMAIN_MAX:
+                for _, fh in held + new:
+                    fh.close()
+                raise SystemExit(f'reproduce: not {n} free ROS domains in {first}..{DOMAIN_MAX}')
+            fh = open(f'/tmp/flexbot-demo-domain-{d}.lock', 'w')
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
                 fh.close()
-            raise SystemExit(f'reproduce: not {n} free ROS domains in {first}..{DOMAIN_MAX}')
-        fh = open(f'/tmp/flexbot-demo-domain-{d}.lock', 'w')
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.close()
-        else:
-            held.append((d, fh))
-        d += 1
+            else:
+                new.append((d, fh))
+            d += 1
+        foreign = foreign_nodes([dom for dom, _ in new]) if check else {}
+        for dom, fh in new:
+            if dom in foreign:
+                print(f'[reproduce] skipping ROS domain {dom}: FlexBot nodes no run holds '
+                      f'already live on it ({", ".join(foreign[dom][:4])}; a stack left by a '
+                      'killed run?)', flush=True)
+                fh.close()
+            else:
+                held.append((dom, fh))
     return held
 
 
@@ -262,8 +287,11 @@ def _run_job(name, spec, job_dir, domain, quick, monitor):
             open(os.path.join(job_dir, 'stderr.txt'), 'w') as err, _running_lock:
         if _stopping.is_set():
             raise RuntimeError('stopped before it started')
+        # SIGTERM to the job when this process dies (SIGKILL too): no stack outlives reproduce
+        # (the pool's threads, which start the jobs, live until every job has ended)
         proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=out, stderr=err,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=die_with_parent())
         _running[name] = proc
     monitor.watch(proc.pid)
     try:

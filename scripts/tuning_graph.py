@@ -22,6 +22,7 @@ class TuningGraph:
         from rclpy.parameter import Parameter
 
         from flexbot_msgs.action import Tune
+        from flexbot_runtime.orphans import die_with_parent   # the stack dies with this process
         from flexbot_tuning.tuner_node import ServoClient, TunerNode
         self.domain = int(domain if domain is not None else random.randint(30, 89))
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain),
@@ -32,7 +33,7 @@ class TuningGraph:
         self.proc = subprocess.Popen(['ros2', 'run', 'flexbot_control', 'stack', '--no-recorder',
                                       *stack_args], env=env, stdout=self.log,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=die_with_parent())
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=self.domain)
         overrides = [Parameter(k, value=v) for k, v in (tuner_params or {}).items()]

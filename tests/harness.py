@@ -22,12 +22,26 @@ _DOMAIN_FIRST, _DOMAIN_LAST = 10, 99
 _domain_counter = [0]
 
 
+def domain_range():
+    """10..99, or FLEXBOT_TEST_DOMAINS='FIRST-LAST' (a range of one's own on a shared
+    machine)."""
+    spec = os.environ.get('FLEXBOT_TEST_DOMAINS', '')
+    if spec:
+        first, _, last = spec.partition('-')
+        first, last = int(first), int(last or first)
+        if not 0 <= first <= last <= 232:
+            raise ValueError(f'FLEXBOT_TEST_DOMAINS={spec!r}: want FIRST-LAST within 0..232')
+        return first, last
+    return _DOMAIN_FIRST, _DOMAIN_LAST
+
+
 def allocate_domain_id():
     """A domain id for one test, spread by pid so concurrent test runs rarely collide."""
-    span = _DOMAIN_LAST - _DOMAIN_FIRST + 1
+    first, last = domain_range()
+    span = last - first + 1
     k = _domain_counter[0]
     _domain_counter[0] += 1
-    return _DOMAIN_FIRST + (os.getpid() * 7 + k) % span
+    return first + (os.getpid() * 7 + k) % span
 
 
 def wait_for(predicate, timeout, what='condition', period=0.01):

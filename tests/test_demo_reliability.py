@@ -1,14 +1,17 @@
 """The demo's long-run reliability (issue 15 item 5), shortened: a second `demo.py --quick`
 started while the first runs takes another ROS domain, and Ctrl-C (SIGINT to the demo's process
 group, as a terminal sends it) of each leaves a finished, readable MCAP record and a report of
-the steps done (exit code 130)."""
+the steps done (exit code 130).  No orphaned stacks: a SIGKILLed demo or run_jobs caller takes
+its stack processes along within seconds (they kept their domain and answered the next run's
+calls), and a demo skips a domain on which FlexBot nodes it does not hold live."""
 import json
 import os
 import signal
 import subprocess
 import sys
+import time
 
-from harness import allocate_domain_id, wait_for
+from harness import domain_range, allocate_domain_id, wait_for
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..'))
 
@@ -46,7 +49,7 @@ def _wait(proc, log_path):
 
 def test_a_second_demo_takes_another_domain_and_ctrl_c_finishes_the_record(ros_env, tmp_path):
     from mcap.reader import make_reader
-    first = min(allocate_domain_id(), 80)         # demo slots first .. first + 19
+    first = min(allocate_domain_id(), domain_range()[1] - 19)   # demo slots first .. +19
     runs = []
     try:
         for tag in ('a', 'b'):
@@ -92,3 +95,123 @@ def test_a_second_demo_takes_another_domain_and_ctrl_c_finishes_the_record(ros_e
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
             log.close()
+
+
+# ---- no orphaned stacks ------------------------------------------------------------------------
+def _alive(pid):
+    """True while ``pid`` runs (a zombie counts as gone)."""
+    try:
+        with open(f'/proc/{pid}/stat', 'rb') as f:
+            return f.read().rsplit(b')', 1)[1].split()[0] != b'Z'
+    except OSError:
+        return False
+
+
+def _children(pid):
+    kids = []
+    for d in os.listdir('/proc'):
+        if d.isdigit():
+            try:
+                with open(f'/proc/{d}/stat', 'rb') as f:
+                    if int(f.read().rsplit(b')', 1)[1].split()[1]) == pid:
+                        kids.append(int(d))
+            except OSError:
+                pass
+    return kids
+
+
+def _cmdline(pid):
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            return f.read().replace(b'\0', b' ').decode(errors='replace')
+    except OSError:
+        return ''
+
+
+def _gone_within(pids, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and any(_alive(p) for p in pids):
+        time.sleep(0.05)
+    return [p for p in pids if _alive(p)]
+
+
+def test_a_sigkilled_demo_takes_its_stack_along_and_a_foreign_stack_keeps_its_domain(
+        ros_env, processes, tmp_path):
+    from flexbot_runtime.orphans import flexbot_nodes_on
+    taken = int(ros_env['ROS_DOMAIN_ID'])
+    # a stack no demo holds (as one left by a killed run was) on the demo's first domain: a
+    # stand-in with the servo supervisor's node name (the real one takes seconds to build)
+    foreign = processes.start([sys.executable, '-c', 'import rclpy; rclpy.init(); '
+                               "rclpy.spin(rclpy.create_node('servo_supervisor'))"],
+                              name='foreign_servo_supervisor')
+    wait_for(lambda: '/servo_supervisor' in flexbot_nodes_on(taken, wait=0.5).get(taken, ()),
+             60.0, what='the foreign stack on the graph', period=0.2)
+    log_path = str(tmp_path / 'demo.log')
+    proc, log = _start(tmp_path / 'out', taken, log_path, ros_env)
+    stack = []
+    try:
+        wait_for(lambda: _domain_of(log_path) is not None, 60.0, what='the demo naming its domain')
+        text = _text(log_path)
+        assert f'[demo] skipping ROS domain {taken}: FlexBot nodes' in text, text[-2000:]
+        domain = _domain_of(log_path)
+        assert domain != taken
+        wait_for(lambda: [p for p in _children(proc.pid) if 'flexbot_control' in _cmdline(p)
+                          or 'stack' in _cmdline(p)], 30.0, what="the demo's stack process")
+        stack = [p for p in _children(proc.pid) if 'stack' in _cmdline(p)]
+        assert stack, [_cmdline(p) for p in _children(proc.pid)]
+        # the stack up on the demo's domain, then the demo killed without a chance to clean up
+        wait_for(lambda: '/servo_supervisor' in flexbot_nodes_on(domain, wait=0.5).get(
+            domain, ()), 60.0, what="the demo's stack on the graph", period=0.2)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        left = _gone_within(stack, 10.0)
+        assert not left, f'stack {left} outlived the SIGKILLed demo: {_cmdline(left[0])}'
+        from mcap.reader import make_reader              # SIGTERM let it finish the record
+        with open(tmp_path / 'out' / 'demo.mcap', 'rb') as f:
+            assert make_reader(f).get_summary() is not None
+        assert foreign.poll() is None, 'the foreign stack must be left alone'
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for p in stack:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+        log.close()
+
+
+def test_a_sigkilled_run_jobs_caller_takes_its_stack_workers_along(ros_env, tmp_path):
+    """run_jobs' stacks (spawned processes, each a StackRunner) while a job calls the servo."""
+    domain = int(ros_env['ROS_DOMAIN_ID'])
+    pid_files = [str(tmp_path / f'worker{k}.pid') for k in range(2)]
+    code = (f'import sys; sys.path.insert(0, {os.path.join(ROOT, "tests", "nodes")!r})\n'
+            'from flexbot_tuning.stack_runner import run_jobs\n'
+            'import held_job\n'
+            "if __name__ == '__main__':\n"
+            f'    run_jobs(held_job.hold, [(120, p) for p in {pid_files!r}], workers=2, '
+            f'domain_id={domain})\n')
+    script = tmp_path / 'caller.py'
+    script.write_text(code)
+    log = open(tmp_path / 'caller.log', 'w')
+    proc = subprocess.Popen([sys.executable, str(script)], env=ros_env, stdout=log,
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            start_new_session=True)
+    workers = []
+    try:
+        wait_for(lambda: all(os.path.isfile(p) and os.path.getsize(p) for p in pid_files), 60.0,
+                 what='both workers calling their stacks', period=0.1)
+        workers = [int(open(p).read()) for p in pid_files]
+        assert all(_alive(w) for w in workers)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        left = _gone_within(workers, 10.0)
+        assert not left, f'stack workers {left} outlived the SIGKILLed run_jobs caller'
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)     # anything of the tree that is left
+        except ProcessLookupError:
+            pass
+        log.close()

@@ -8,7 +8,7 @@ import os
 import subprocess
 import sys
 
-from harness import allocate_domain_id
+from harness import domain_range, allocate_domain_id
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -39,7 +39,7 @@ def _values(job):
 
 
 def test_parallel_jobs_give_the_serial_results_and_report_memory(ros_env, tmp_path):
-    domain = min(allocate_domain_id(), 96)      # the first free ones from there (two slots)
+    domain = min(allocate_domain_id(), domain_range()[1] - 3)  # the first free ones from there
     par, ser = str(tmp_path / 'parallel'), str(tmp_path / 'serial')
     runs = {}
     # a demo holding the first domain (its lock file): reproduce leaves it to the demo

@@ -129,12 +129,16 @@ def main(args=None):
         rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
         rclpy.try_shutdown()
         return 2
-    return spin_loop_process(
+    code = spin_loop_process(
         nodes, supervisor,
         'stack ready: ' + ', '.join(n.get_name() for n in nodes)
         + f' on one EventsExecutor ({opts.coupling} coupling); servo_supervisor on its own'
         + (f'; {", ".join(n.get_name() for n in side)} on theirs' if side else ''),
         side_nodes=side)
+    # nodes destroyed, record finished: a callback still waiting (a run_iteration or a goal
+    # cut off by SIGTERM) must not keep the process, an orphan, alive for its timeout
+    from flexbot_runtime.orphans import end_despite_stuck_callbacks
+    return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('stack'))
 
 
 if __name__ == '__main__':

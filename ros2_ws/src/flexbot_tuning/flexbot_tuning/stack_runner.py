@@ -208,10 +208,14 @@ def base_domain_id():
     return 10 + (os.getpid() * 7) % 80
 
 
-def _worker(domain_id, stack_kwargs, fn, jobs, out):
+def _worker(domain_id, stack_kwargs, fn, jobs, out, parent_pid=None):
     """A process: one stack, ``fn(runner, job)`` for the jobs (index, job) in order, each
     result (index, True, value) or (index, False, message) onto the queue ``out``; a job that
-    times out leaves the stack for dead (the rest of its jobs fail with that reason)."""
+    times out leaves the stack for dead (the rest of its jobs fail with that reason).  It gets
+    SIGTERM when ``parent_pid`` dies (SIGKILL included), so no stack outlives run_jobs' caller."""
+    if parent_pid is not None:
+        from flexbot_runtime.orphans import tie_to_parent
+        tie_to_parent(parent_pid)
     runner = None
     try:
         runner = StackRunner(domain_id, **stack_kwargs)
@@ -253,7 +257,8 @@ def run_jobs(fn, jobs, workers=2, domain_id=None, stack_kwargs=None, progress=No
     ctx = mp.get_context('spawn')
     out = ctx.Queue()
     chunks = [[(i, j) for i, j in enumerate(jobs) if i % workers == w] for w in range(workers)]
-    procs = [ctx.Process(target=_worker, args=(base + w, dict(stack_kwargs or {}), fn, ch, out),
+    procs = [ctx.Process(target=_worker, args=(base + w, dict(stack_kwargs or {}), fn, ch, out,
+                                               os.getpid()),
                          daemon=True) for w, ch in enumerate(chunks)]
     for p in procs:
         p.start()
