@@ -209,8 +209,9 @@ def main():
     # ------------------------------------------------------------------- the tables
     print('| joint | method | seeds | antiresonance [Hz] id / truth / nominal (err %) | '
           'resonance [Hz] id / truth / nominal (err %) | k_j [N m/rad] id / truth / nominal '
-          '(err %) | |dB err| < 20 Hz p90 / max vs truth eq 2.7 | wall [s] |')
-    print('|---|---|---|---|---|---|---|---|')
+          '(err %) | k_j motor side alone (err %) | N_e / N, D_l [N m s/rad] | '
+          '|dB err| < 20 Hz p90 / max vs truth eq 2.7 | wall [s] |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for jn in a.joints:
         j = jn - 1
         truth, nom = models(j)
@@ -232,22 +233,33 @@ def main():
                 ar = [r.antiresonance[0] for _, r, _ in ok]
                 rr = [r.resonance[0] for _, r, _ in ok]
                 kj = [r.parameter_values[r.parameter_names.index('k_j')] for _, r, _ in ok]
+
+                def par(r, n):
+                    return r.parameter_values[r.parameter_names.index(n)] \
+                        if n in r.parameter_names else np.nan
+                km = [par(r, 'k_j_motor') for _, r, _ in ok]
+                ne = [par(r, 'N_e') / par(r, 'N') for _, r, _ in ok]
+                dl = [par(r, 'D_l') for _, r, _ in ok]
                 print(f'| J{jn} | {method} | {seeds} | {np.mean(ar):.3f} / {ta:.3f} / {na:.3f} '
                       f'({spread([100 * (x / ta - 1) for x in ar])}) | {np.mean(rr):.3f} / '
                       f'{tr:.3f} / {nr:.3f} ({spread([100 * (x / tr - 1) for x in rr])}) | '
                       f'{np.mean(kj):.4g} / {truth.kj:.4g} / {nom.kj:.4g} '
-                      f'({spread([100 * (x / truth.kj - 1) for x in kj])}) | {dbs} | {walls} |')
+                      f'({spread([100 * (x / truth.kj - 1) for x in kj])}) | '
+                      f'{spread([100 * (x / truth.kj - 1) for x in km])} | '
+                      f'{np.mean(ne):.4f}, {np.mean(dl):.3g} | {dbs} | {walls} |')
             else:
                 r = ok[0][1]
                 J = r.parameter_values[r.parameter_names.index('J')]
                 D = r.parameter_values[r.parameter_names.index('D')]
                 vu = r.parameter_values[r.parameter_names.index('valid_up_to')]
+                vf = r.parameter_values[r.parameter_names.index('valid_from')] \
+                    if 'valid_from' in r.parameter_names else np.nan
                 print(f'| J{jn} | {method} (eq 3.17) | {seeds} | J {J:.4g} / '
                       f'{truth.reduced_inertia:.4g} / {nom.reduced_inertia:.4g} kg m^2 '
                       f'({100 * (J / truth.reduced_inertia - 1):+.2f} %) | D {D:.3g} / '
                       f'{truth.dm:.3g} / {nom.dm:.3g} N m s/rad | first-order model within '
-                      f'1 dB / 10 deg up to {vu:.3g} Hz; truth ar/r {ta:.1f}/{tr:.1f} Hz | '
-                      f'{dbs} | {walls} |')
+                      f'1 dB / 10 deg from {vf:.3g} up to {vu:.3g} Hz; truth ar/r '
+                      f'{ta:.1f}/{tr:.1f} Hz | | | {dbs} | {walls} |')
     print('\n| joint | seed | sine by sine vs sweep below 20 Hz: max |dB| (at f) / max |deg| | '
           'tones capped [Hz: N m] |')
     print('|---|---|---|---|')
@@ -302,13 +314,13 @@ def main():
         ms = [('truth eq 2.7', truth, 'r--'), ('nominal eq 2.7', nom, 'b:')]
         rs = frf_keep.get((jn, 'sweep'))
         if rs is not None and rs.success:
-            from flexbot_tuning.fitting import DampedInertiaFit, TwoMassFit  # noqa: F401
             vals = dict(zip(rs.parameter_names, rs.parameter_values))
             if rs.model_name == 'two_mass':
-                from flexbot_description.linearize import TwoMass
-                ms.insert(0, ('fit eq 2.7 (sweep)', TwoMass(vals['J_m'], vals['J_l'],
-                                                            vals['N'], vals['k_j'],
-                                                            vals['d_j'], vals['d_m']), 'k-'))
+                from flexbot_tuning.fitting import two_mass_frf
+                ms.insert(0, ('fit eq 2.7 + D_l, N_e (sweep)',
+                              lambda f, v=vals: two_mass_frf(
+                                  f, v['J_m'], v['J_l'], v['N'], v['k_j'], v['d_j'], v['d_m'],
+                                  v.get('D_l', 0.0), v.get('N_e')), 'k-'))
             else:
                 J, D = vals['J'], vals['D']
                 ms.insert(0, ('fit eq 3.17 (sweep)',

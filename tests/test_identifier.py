@@ -162,16 +162,34 @@ def test_short_sweep_matches_truth_and_bag(idstack, tmp_path):
 
 
 def test_step_log_decrement(idstack):
-    """The step runs through the action and both sources give an estimate.  Not the 5 % /
-    25 % targets: under the Table 3.1 pid gains the motor is not held tightly (measured here:
-    zeta 0.30, f_d 8.8 Hz against the locked-motor 8.3 Hz of eq 5.1's assumption, k_j +26 %);
-    see the report."""
-    r, status, fb = idstack.send(joint='joint_1', method='step')
+    """The plain step (ilc_iterations 0) runs through the action and both sources give an
+    estimate.  Not the 5 % / 25 % targets: under the Table 3.1 pid gains the motor is not held
+    tightly (measured here: zeta 0.30, f_d 8.8 Hz against the locked-motor 8.3 Hz of eq 5.1's
+    assumption, k_j +26 %); the ILC step below is the one to use."""
+    r, status, fb = idstack.send(joint='joint_1', method='step', ilc_iterations=0)
     assert r.success, r.message
     tm, _ = truth_two_mass(0)
     assert r.k_j == pytest.approx(tm.kj, rel=0.5)
     assert math.isfinite(r.d_j) and r.d_j > 0
     assert 'k_j_imu' in r.parameter_names, r.message
+
+
+def test_step_with_ilc(idstack):
+    """The step with ILC (the action's default, sec 5.4; the shaper's routine): feedback per
+    ILC iteration, k_1 from the ground truth and from the IMU within 5 % of the truth (measured
+    +1.1 / +1.3 %), d_1 within 40 % (measured +26 % with the Coulomb envelope: the load side's
+    viscous friction and the servo's share of the decay remain in it; the target of 25 % is
+    missed, see the README), gains restored."""
+    before = idstack.gains()
+    r, status, fb = idstack.send(joint='joint_1', method='step', ilc_iterations=12)
+    assert r.success, r.message
+    assert 'with ILC' in r.message and len(fb) >= 2
+    tm, _ = truth_two_mass(0)
+    v = dict(zip(r.parameter_names, r.parameter_values))
+    assert r.k_j == pytest.approx(tm.kj, rel=0.05), r.message
+    assert v['k_j_imu'] == pytest.approx(tm.kj, rel=0.05), r.message
+    assert r.d_j == pytest.approx(tm.dj, rel=0.4), r.message
+    assert idstack.gains() == before
 
 
 def test_cancel_stops_after_the_current_block(idstack):

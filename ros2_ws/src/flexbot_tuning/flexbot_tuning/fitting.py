@@ -356,7 +356,8 @@ class DampedInertiaFit:
     [N m s/rad] (= d_m); the fit band and residual; ``valid_up_to_hz``: the highest measured
     frequency up to which every point from the band's lower edge on stays within
     ``threshold_db`` and ``threshold_deg`` of the model (NaN if the first does not);
-    ``departs_at_hz``: the first point beyond it (NaN if none)."""
+    ``departs_at_hz``: the first point beyond it (NaN if none); ``valid_from_hz`` the lower
+    edge the scan started from (the band's, or ``valid_from`` when given)."""
     J: float
     D: float
     band: tuple
@@ -369,6 +370,7 @@ class DampedInertiaFit:
     threshold_deg: float
     valid_up_to_hz: float
     departs_at_hz: float
+    valid_from_hz: float = float('nan')
 
     def frf(self, f) -> np.ndarray:
         return 1.0 / (2j * np.pi * np.asarray(f, dtype=float) * self.J + self.D)
@@ -378,12 +380,15 @@ class DampedInertiaFit:
 
 
 def fit_damped_inertia(f, H, band=DAMPED_INERTIA_BAND, threshold_db: float = 1.0,
-                       threshold_deg: float = 10.0, weights=None) -> DampedInertiaFit:
+                       threshold_deg: float = 10.0, weights=None,
+                       valid_from=None) -> DampedInertiaFit:
     """Fit eq 3.17, 1/(J s + D), to u -> dtheta_m within ``band`` [Hz] (default 1-8 Hz, below
     the "about 10 Hz" of sec 3.6) by linear least squares on w (H (J s + D) - 1), real J and D;
     then find where the measurement departs from it by more than ``threshold_db`` [dB] in
     magnitude or ``threshold_deg`` [deg] in phase, over all of f from the band's lower edge up
-    (defaults 1 dB and 10 deg)."""
+    (defaults 1 dB and 10 deg), or from ``valid_from`` [Hz] when given (e.g. the first point
+    whose excitation is clear of the joint's Coulomb friction: below it no linear model holds,
+    identification.fit_response)."""
     for name, v in (('threshold_db', threshold_db), ('threshold_deg', threshold_deg)):
         if not np.isfinite(v) or v <= 0:
             raise ValueError(f'{name} must be finite and > 0, got {v!r}')
@@ -402,7 +407,8 @@ def fit_damped_inertia(f, H, band=DAMPED_INERTIA_BAND, threshold_db: float = 1.0
     err = _errors(model, Hb)
     order = np.argsort(f_all)
     fa, Ha = f_all[order], H_all[order]
-    above = fa >= band[0]
+    lo = band[0] if valid_from is None else max(band[0], float(valid_from))
+    above = fa >= lo
     fa, Ha = fa[above], Ha[above]
     r = Ha * (2j * np.pi * fa * J + D)                  # measured / model
     bad = (np.abs(20 * np.log10(np.abs(r))) > threshold_db) | \
@@ -416,7 +422,7 @@ def fit_damped_inertia(f, H, band=DAMPED_INERTIA_BAND, threshold_db: float = 1.0
     return DampedInertiaFit(float(J), float(D), band, n_points=int(fb.size),
                             threshold_db=float(threshold_db),
                             threshold_deg=float(threshold_deg), valid_up_to_hz=valid,
-                            departs_at_hz=departs, **err)
+                            departs_at_hz=departs, valid_from_hz=float(lo), **err)
 
 
 # ---------------------------------------------------------------------- rational (sec 4.4)

@@ -46,16 +46,16 @@ another posture
 **Sweep in blocks**: the dissertation's sweep is one 1-100 Hz chirp over 180 s.  Here it runs as
 consecutive servo iterations ("blocks", default about 15 s each) that together sweep the band at
 the same logarithmic rate: block i sweeps its share [f_i, f_i+1] at full amplitude, extended by
-a raised-cosine fade of ``fade`` seconds and a margin of 1 s at full amplitude at both ends
-(the sweep continues at the same rate through them; the margins are not analysed, so the H1
-segments stay clear of the fades and of the record's end, where the response would ring on).
-Why: (1) J1 runs with K_p = K_v = 0 (Table 2.1) and drifts: with 4 N m its position wanders by 0.1 rad in 20 s
-and a 180 s chirp would hit the servo's 0.2 rad abort; every block starts from the servo's
-reset at the posture.  (2) Feedback and cancel per block (the action's contract), and the
-signals of one block (about 10 MB) instead of 160 MB in one service response.  Each block's FRF
-is the H1 estimate of its own record (flexbot_tuning.frf.h1_frf) kept inside the block's
-full-amplitude band, which is read back from the record's excitation (the envelope and
-instantaneous frequency of its analytic signal), so a recorded run gives the same bands.
+a raised-cosine fade of ``fade`` seconds and a margin of 1 s at full amplitude at both ends (the
+sweep continues at the same rate through them; the margins are not analysed, so the H1 segments
+stay clear of the fades and of the record's end, where the response would ring on). Why: (1) J1
+runs with K_p = K_v = 0 (Table 2.1) and drifts: with 4 N m its position wanders by 0.1 rad in 20
+s and a 180 s chirp would hit the servo's 0.2 rad abort; every block starts from the servo's
+reset at the posture.  (2) Feedback and cancel per block (the action's contract), and the signals
+of one block (about 10 MB) instead of 160 MB in one service response.  Each block's FRF is the H1
+estimate of its own record (flexbot_tuning.frf.h1_frf) kept inside the block's full-amplitude
+band, which is read back from the record's excitation (the envelope and instantaneous frequency
+of its analytic signal), so a recorded run gives the same bands.
 
 **Sine by sine, torque per frequency**: one servo iteration per tone; each tone starts in
 sine phase (flexbot_control.excitation.sine_by_sine), so a joint without position feedback (J1
@@ -93,12 +93,19 @@ separates them.  Without a load record the fit is the motor side's alone.  J4-J6
 inertia of eq 3.17 (fitting.fit_damped_inertia, 1-8 Hz) with the frequency up to which it
 holds.
 
-**Step** (sec 5.3): the motor-side step of sec 5.4 (0.2 rad on the joint in ``rise`` s, hold
-``hold`` s, back) in pid mode; flexbot_tuning.step_id on the free decay during the hold, from two
-sources: the load-side ground truth (IterationSignals.load_position) and the IMU (the tool's
-specific force projected on the direction the joint moves the tool0 origin, from the nominal
-kinematics at the held posture: the tangential acceleration r ddq_j), J_l from the nominal
-model at the posture.
+**Step** (sec 5.3): with ``ilc_iterations`` > 0 (the action's default 20, sec 5.4) the shaper's
+own routine, flexbot_tuning.shaping.identify_step: a fast motor-side step (0.1 rad by default,
+ILC_STEP_AMPLITUDE: 0.2 rad at J1's identification posture, J_l 49 kg m^2, asked the ILC for
+more than the 40 N m limit) made exact by ILC on an added feedforward, eqs 5.1-5.6 on the best
+run's ground truth and on its IMU (captured per sample).  The analysis is STEP_METHOD, step_id's
+damped sinusoid with a Coulomb term in the envelope (the reducer's friction, which eq 5.1 leaves
+out, otherwise reads as viscous damping: J1's d_1 +64 % -> +26 %).  With ``ilc_iterations`` 0 the
+plain step: the motor-side step of sec 5.4 (0.2 rad on the joint in ``rise`` s, hold ``hold`` s,
+back) in pid mode; flexbot_tuning.step_id on the free decay during the hold, from two sources:
+the load-side ground truth (IterationSignals.load_position) and the IMU (the tool's specific
+force projected on the direction the joint moves the tool0 origin, from the nominal kinematics
+at the held posture: the tangential acceleration r ddq_j), J_l from the nominal model at the
+posture.
 """
 from __future__ import annotations
 
@@ -113,6 +120,7 @@ from flexbot_tuning import closed_loop, fitting, frf, step_id
 __all__ = ['JOINT_NAMES', 'METHODS', 'DEFAULT_AMPLITUDE', 'STEP_AMPLITUDE', 'Spec', 'Block',
            'Record', 'FrfEstimate', 'Result', 'make_spec', 'plan_blocks', 'default_frequencies',
            'estimate_frf', 'fit_response', 'analyse_step', 'identify', 'step_points',
+           'step_result', 'imu_step',
            'imu_direction', 'check_record', 'default_posture', 'tone_excursion',
            'tone_amplitude', 'DECOUPLED_Q3']
 
@@ -125,6 +133,8 @@ FLEXIBLE = (0, 1, 2)               # J1-J3: eq 2.7; J4-J6: eq 3.17
 # for J4-J6.
 DEFAULT_AMPLITUDE = (4.0, 4.0, 2.0, 0.5, 0.5, 0.25)
 STEP_AMPLITUDE = 0.2               # rad, load side (sec 5.4)
+ILC_STEP_AMPLITUDE = 0.1           # rad: the ILC step's default (module docstring, Step)
+STEP_METHOD = 'fit_coulomb'        # step_id's analysis of the free decay (module docstring)
 DEFAULT_SWEEP = {'f_start': 1.0, 'f_end': 100.0, 'duration': 180.0}
 DEFAULT_DWELL = 2.0
 DEFAULT_SETTLE = 1.0
@@ -138,6 +148,11 @@ TONE_EXCURSION = 0.1               # rad, load side: predicted excursion bound o
 TWO_MASS_BAND = (2.0, 30.0)
 INERTIA_BAND = (1.0, 8.0)
 T_BELOW = 0.8                      # transmissibility fitted below 0.8 x the antiresonance
+# eq 3.17 is fitted where the injected torque A is at least FRICTION_MARGIN x the Coulomb
+# friction F_c: the friction's describing function adds a damping 4 F_c / (pi V) on the velocity
+# amplitude V = A / (J w), a phase of atan(4 F_c / (pi A)) against the inertia line, within the
+# validity's 10 deg for A >= 4 / (pi tan 10 deg) F_c = 7.2 F_c
+FRICTION_MARGIN = 4.0 / (math.pi * math.tan(math.radians(10.0)))
 
 
 def default_frequencies(f_start=1.5, f_end=40.0, count=24):
@@ -175,6 +190,7 @@ class Spec:
     block_duration: float = DEFAULT_BLOCK
     fade: float = DEFAULT_FADE
     upper: float | None = None          # the joint's upper position limit [rad] (the step)
+    ilc_iterations: int = 0             # the step's ILC iterations (0: the plain step)
 
     @property
     def j(self) -> int:
@@ -205,8 +221,12 @@ def make_spec(goal: dict, params, dt: float, block_duration: float = DEFAULT_BLO
         raise ValueError(f'unknown method {method!r}; valid: {", ".join(METHODS)}')
     lim = float(params.torque_limit[j])
     amp = _num('amplitude', goal.get('amplitude', 0.0) or 0.0)
+    ilc = goal.get('ilc_iterations', 0) or 0
+    if isinstance(ilc, (bool, np.bool_)) or not float(ilc).is_integer() or ilc < 0:
+        raise ValueError(f'ilc_iterations must be an integer >= 0, got {ilc!r}')
+    ilc = int(ilc) if method == 'step' else 0
     if method == 'step':
-        amp = amp or STEP_AMPLITUDE
+        amp = amp or (ILC_STEP_AMPLITUDE if ilc else STEP_AMPLITUDE)
         if not 0 < amp <= 0.5:
             raise ValueError(f'step amplitude must be in (0, 0.5] rad (load side), got {amp}')
     else:
@@ -266,7 +286,7 @@ def make_spec(goal: dict, params, dt: float, block_duration: float = DEFAULT_BLO
     if method == 'step' and not (lo[j] <= q[j] + amp <= hi[j] or lo[j] <= q[j] - amp <= hi[j]):
         raise ValueError(f'a {amp:g} rad step of {joint} from {q[j]:g} rad leaves its limits')
     return Spec(joint, method, amp, f0, f1, duration, freqs, dwell, settle, q, name,
-                float(block_duration), float(fade), float(hi[j]))
+                float(block_duration), float(fade), float(hi[j]), ilc)
 
 
 # --------------------------------------------------------------------------------- the blocks
@@ -461,6 +481,7 @@ class FrfEstimate:
     std: np.ndarray
     method: str
     blocks: list = field(default_factory=list)
+    amplitude: np.ndarray | None = None     # the injected torque's amplitude [N m], per point
     T: np.ndarray | None = None             # theta_l / theta_m (load side measured), per point
     T_coherence: np.ndarray | None = None   # coherence (sweep) or 1 - 10^(-snr/10) of theta_l
 
@@ -559,7 +580,8 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
                 v, np.asarray(r.signals['motor_position'])[:, j],
                 np.asarray(r.signals['load_position'])[:, j]])
             F = frf.h1_frf(u, y, dt, nperseg=nper, band=(lo, hi))
-            blocks.append({'band': (lo, hi), 'n_points': int(F.f.size)})
+            blocks.append({'band': (lo, hi), 'n_points': int(F.f.size),
+                           'amplitude': float(np.max(np.abs(u)))})
             fs.append(F.f)
             if load:
                 gcl.append(F.H[:, 0])
@@ -581,14 +603,16 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
         for n, i in enumerate(order):
             nxt = blocks[order[n + 1]]['band'][0] if n + 1 < len(order) else np.inf
             m = fs[i] < nxt
-            keep.append((fs[i][m], gcl[i][m], coh[i][m], std[i][m]) +
+            keep.append((fs[i][m], gcl[i][m], coh[i][m], std[i][m],
+                         np.full(np.count_nonzero(m), blocks[i]['amplitude'])) +
                         ((tr[i][m], tcoh[i][m]) if load else ()))
         f = np.concatenate([k[0] for k in keep])
         G_cl = np.concatenate([k[1] for k in keep])
         c = np.concatenate([k[2] for k in keep])
         s = np.concatenate([k[3] for k in keep])
-        T = np.concatenate([k[4] for k in keep]) if load else None
-        tc = np.concatenate([k[5] for k in keep]) if load else None
+        amp = np.concatenate([k[4] for k in keep])
+        T = np.concatenate([k[5] for k in keep]) if load else None
+        tc = np.concatenate([k[6] for k in keep]) if load else None
     else:
         if not tones:
             raise ValueError('the records hold no excitation tone')
@@ -621,16 +645,18 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             if load:
                 tr.append(F.H[0, 2] / F.H[0, 1])
                 tcoh.append(1.0 - 10 ** (-min(snr[1], snr[2]) / 10))
-            blocks.append({'frequency': ft, 'snr_db': float(snr[0])})
+            blocks.append({'frequency': ft, 'snr_db': float(snr[0]),
+                           'amplitude': float(np.max(np.abs(u)))})
         o = np.argsort(f_l)
         f, G_cl = np.asarray(f_l)[o], np.asarray(g_l)[o]
         c, s = np.asarray(c_l)[o], np.asarray(s_l)[o]
+        amp = np.asarray([b['amplitude'] for b in blocks])[o]
         T = np.asarray(tr)[o] if load else None
         tc = np.asarray(tcoh)[o] if load else None
     rec0 = records[0]
     C = _controller(rec0, j, f)
     G = _to_open_loop(f, G_cl, C, rec0.dt)
-    return FrfEstimate(f, G_cl, G, np.clip(c, 0, 1), s, method, blocks, T,
+    return FrfEstimate(f, G_cl, G, np.clip(c, 0, 1), s, method, blocks, amp, T,
                        None if tc is None else np.clip(tc, 0, 1))
 
 
@@ -663,7 +689,8 @@ class Result:
         return self.parameter_values[self.parameter_names.index(name)]
 
 
-def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE):
+def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE,
+                 friction=None):
     """Eq 2.7 (J1-J3) or eq 3.17 (J4-J6) fitted to the open-loop estimate: returns
     (model_name, names, values, units, residual [dB], resonances, antiresonances, fit).
 
@@ -672,7 +699,15 @@ def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE)
     load side's effective ratio N_e (fitting.two_mass_frf); the motor-only fit (nominal N, as
     eq 2.7 alone can) is reported beside it as k_j_motor.  The resonance reported is eq 2.7's
     of the fitted parameters (nominal N: the truth's eq 2.7 is judged the same way); the
-    resonance the joint shows at the posture is resonance_local."""
+    resonance the joint shows at the posture is resonance_local.
+
+    J4-J6: with ``friction`` (the joint's Coulomb friction, motor side [N m], from the nominal
+    model) the points whose injected torque is below FRICTION_MARGIN times it are left out of
+    the fit and of the validity scan: there the friction, not the inertia, moves the joint (J4's
+    first sweep block gets 0.017 N m against 0.02-0.03 of friction and sits 13 dB below any
+    inertia line) and no linear model holds.  ``valid_from``/``valid_up_to``: the band from the
+    first such point up to where the measurement departs from 1/(J s + D) by more than 1 dB or
+    10 deg (Figs 3.6-3.8: "accurate up to about 10 Hz")."""
     f, G = est.f, est.G
     good = (est.coherence >= min_coherence) & np.isfinite(G) & (G != 0)
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -707,10 +742,21 @@ def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE)
         return ('two_mass', names, values, units, fit.rms_db, [fit.f_resonance],
                 [fit.f_antiresonance], fit)
     b = band or INERTIA_BAND
-    fit = fitting.fit_damped_inertia(f, np.where(good, G, 1.0), band=b, weights=w)
-    names = ['J', 'D', 'valid_up_to']
-    values = [fit.J, fit.D, fit.valid_up_to_hz]
-    units = ['kg*m^2', 'N*m*s/rad', 'Hz']
+    valid_from = None
+    if friction is not None and est.amplitude is not None:
+        clear = est.amplitude >= FRICTION_MARGIN * float(friction)
+        inside = (f >= b[0]) & (f <= b[1])
+        if np.count_nonzero(clear & inside & (w > 0)) >= 2:
+            w = np.where(clear, w, 0.0)
+        if np.any(clear & (f >= b[0])):
+            # otherwise (every point of the band below the margin: J5, J6 with the sweep's
+            # excursion cap) the fit keeps them, and the scan starts at the first clear point
+            valid_from = float(f[clear & (f >= b[0])][0])
+    fit = fitting.fit_damped_inertia(f, np.where(good, G, 1.0), band=b, weights=w,
+                                     valid_from=valid_from)
+    names = ['J', 'D', 'valid_up_to', 'valid_from']
+    values = [fit.J, fit.D, fit.valid_up_to_hz, fit.valid_from_hz]
+    units = ['kg*m^2', 'N*m*s/rad', 'Hz', 'Hz']
     return ('damped_inertia', names, values, units, fit.rms_db, [], [], fit)
 
 
@@ -752,21 +798,69 @@ def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
     if not np.all(np.isfinite(q)):
         raise ValueError('the record has no load-side ground truth for every sample')
     out = {'window': (float(t0), float(t1)), 'imu': None, 'imu_error': '', 'record': rec}
-    out['position'] = step_id.identify_from_step(t, q, Jl, 'position', t_start=t0, t_end=t1)
+    out['position'] = step_id.identify_from_step(t, q, Jl, 'position', STEP_METHOD,
+                                                 t_start=t0, t_end=t1)
     if rec.imu_t is not None and direction is not None:
         try:
             ti = np.asarray(rec.imu_t, float) - rec.start_time
             a = np.asarray(rec.imu_acc, float) @ np.asarray(direction, float)
             out['imu_signal'] = a
-            out['imu'] = step_id.identify_from_step(ti, a, Jl, 'acceleration', t_start=t0,
-                                                    t_end=t1)
+            out['imu'] = step_id.identify_from_step(ti, a, Jl, 'acceleration', STEP_METHOD,
+                                                    t_start=t0, t_end=t1)
         except ValueError as exc:
             out['imu_error'] = str(exc)
     return out
 
 
+def step_result(joint, st, Jl, note='') -> Result:
+    """The Result of a step analysis ``st`` ({'position': StepIdResult, 'imu': StepIdResult or
+    None, 'imu_error': str, ...}, from :func:`analyse_step` or the identifier's ILC step):
+    k_j, d_j, zeta, omega_d from the ground truth, the IMU's beside them."""
+    p = st['position']
+    res = Result(joint, 'step')
+    res.step = st
+    res.k_j, res.d_j, res.zeta, res.omega_d = p.kj, p.dj, p.zeta, p.omega_d
+    res.model_name = 'log_decrement'
+    names = ['k_j', 'd_j', 'zeta', 'omega_d', 'J_l']
+    vals = [p.kj, p.dj, p.zeta, p.omega_d, Jl]
+    units = ['N*m/rad', 'N*m*s/rad', '1', 'rad/s', 'kg*m^2']
+    im = st.get('imu')
+    if im is not None:
+        names += ['k_j_imu', 'd_j_imu', 'zeta_imu', 'omega_d_imu']
+        vals += [im.kj, im.dj, im.zeta, im.omega_d]
+        units += ['N*m/rad', 'N*m*s/rad', '1', 'rad/s']
+    res.parameter_names, res.parameter_values, res.parameter_units = names, vals, units
+    res.fit_residual = p.rms_residual
+    res.resonance = [p.omega_n / (2 * np.pi)]
+    res.message = (f'{joint} step{note}: k_j {p.kj:.4g} N m/rad, d_j {p.dj:.4g} N m s/rad '
+                   f'(zeta {p.zeta:.4f}, f_d {p.f_d:.3f} Hz) from the load position' +
+                   (f'; IMU: k_j {im.kj:.4g}, d_j {im.dj:.4g} (zeta {im.zeta:.4f}, f_d '
+                    f'{im.f_d:.3f} Hz)' if im is not None else
+                    (f'; IMU: {st["imu_error"]}' if st.get('imu_error') else '')))
+    return res
+
+
+def imu_step(t, imu, direction, Jl, window, f_range=None):
+    """Eqs 5.1-5.6 on the IMU of a step (sec 5.4): the tool's specific force (T, 3) [m/s^2]
+    (NaN rows: no sample) projected on ``direction`` (:func:`imu_direction`), the damped
+    sinusoid fitted to it in ``window`` (t0, t1) [s] (the acceleration's offset, e.g. gravity's
+    share, is a free parameter of the fit), its damped frequency looked for in ``f_range``
+    [Hz] (the IMU also sees the wrist's modes and its noise).  Returns (StepIdResult, projected
+    signal)."""
+    imu = np.asarray(imu, dtype=float)
+    t = np.asarray(t, dtype=float)
+    ok = np.all(np.isfinite(imu), axis=1)
+    if np.count_nonzero(ok) < 16:
+        raise ValueError('no IMU samples in the step')
+    a = imu @ np.asarray(direction, dtype=float)
+    return step_id.identify_from_step(t[ok], a[ok], Jl, 'acceleration', STEP_METHOD,
+                                      t_start=window[0], t_end=window[1],
+                                      f_range=f_range), a
+
+
 def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_SETTLE,
-             frequencies=None, imu_dir=None, resolution=DEFAULT_RESOLUTION) -> Result:
+             frequencies=None, imu_dir=None, resolution=DEFAULT_RESOLUTION,
+             friction=None) -> Result:
     """Everything from the records of one experiment (live or from a bag): estimate, CL->OL,
     fit (sweep / sine by sine) or the log decrement (step).  ``N`` the gear ratio and ``Jl``
     the load inertia (step) from the nominal model."""
@@ -777,36 +871,15 @@ def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_
     if method == 'step':
         if len(records) != 1:
             raise ValueError(f'the step method expects one iteration, got {len(records)}')
-        st = analyse_step(records[0], j, Jl, imu_dir)
-        p = st['position']
-        res.step = st
-        res.k_j, res.d_j, res.zeta, res.omega_d = p.kj, p.dj, p.zeta, p.omega_d
-        res.model_name = 'log_decrement'
-        names = ['k_j', 'd_j', 'zeta', 'omega_d', 'J_l']
-        vals = [p.kj, p.dj, p.zeta, p.omega_d, Jl]
-        units = ['N*m/rad', 'N*m*s/rad', '1', 'rad/s', 'kg*m^2']
-        if st['imu'] is not None:
-            im = st['imu']
-            names += ['k_j_imu', 'd_j_imu', 'zeta_imu', 'omega_d_imu']
-            vals += [im.kj, im.dj, im.zeta, im.omega_d]
-            units += ['N*m/rad', 'N*m*s/rad', '1', 'rad/s']
-        res.parameter_names, res.parameter_values, res.parameter_units = names, vals, units
-        res.fit_residual = p.rms_residual
-        res.resonance = [p.omega_n / (2 * np.pi)]
-        res.message = (f'{spec_joint} step: k_j {p.kj:.4g} N m/rad, d_j {p.dj:.4g} N m s/rad '
-                       f'(zeta {p.zeta:.4f}, f_d {p.f_d:.3f} Hz) from the load position' +
-                       (f'; IMU: k_j {st["imu"].kj:.4g}, d_j {st["imu"].dj:.4g}'
-                        if st['imu'] is not None else
-                        (f'; IMU: {st["imu_error"]}' if st['imu_error'] else '')))
-        return res
+        return step_result(spec_joint, analyse_step(records[0], j, Jl, imu_dir), Jl)
     est = estimate_frf(records, j, method, resolution=resolution, settle=settle,
                        frequencies=frequencies)
     res.estimate = est
     res.frequencies, res.closed_loop, res.open_loop = est.f, est.G_cl, est.G
     res.coherence = est.coherence
     (res.model_name, res.parameter_names, res.parameter_values, res.parameter_units,
-     res.fit_residual, res.resonance, res.antiresonance, res.fit) = fit_response(est, j, N,
-                                                                                 band)
+     res.fit_residual, res.resonance, res.antiresonance, res.fit) = fit_response(
+         est, j, N, band, friction=friction)
     if j in FLEXIBLE:
         fit = res.fit
         res.k_j, res.d_j = fit.kj, fit.dj
@@ -821,8 +894,9 @@ def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_
     else:
         fit = res.fit
         res.message = (f'{spec_joint} {method}: {est.f.size} points; eq 3.17 fit: J '
-                       f'{fit.J:.4g} kg m^2, D {fit.D:.4g} N m s/rad, within 1 dB / 10 deg up '
-                       f'to {fit.valid_up_to_hz:.3g} Hz, residual {fit.rms_db:.2f} dB RMS')
+                       f'{fit.J:.4g} kg m^2, D {fit.D:.4g} N m s/rad, within 1 dB / 10 deg from '
+                       f'{fit.valid_from_hz:.3g} up to {fit.valid_up_to_hz:.3g} Hz, residual '
+                       f'{fit.rms_db:.2f} dB RMS')
     return res
 
 

@@ -56,7 +56,8 @@ def goal_to_dict(goal):
     return {'joint': goal.joint, 'method': goal.method, 'amplitude': goal.amplitude,
             'f_start': goal.f_start, 'f_end': goal.f_end, 'duration': goal.duration,
             'frequencies': list(goal.frequencies), 'dwell': goal.dwell, 'settle': goal.settle,
-            'posture': goal.posture, 'posture_positions': list(goal.posture_positions)}
+            'posture': goal.posture, 'posture_positions': list(goal.posture_positions),
+            'ilc_iterations': int(getattr(goal, 'ilc_iterations', 0))}
 
 
 def _fill_result(result, res: idf.Result):
@@ -116,6 +117,7 @@ class IdentifierNode(Node):
                                             callback_group=g),
             'rec_stop': self.create_client(StopRecording, '/recorder/stop', callback_group=g),
         }
+        self.port = None              # the ILC step's servo port (made on first use)
         self.status = None
         self.create_subscription(ServoStatus, f'{SERVO}/status', self._on_status, 10,
                                  callback_group=g)
@@ -212,7 +214,8 @@ class IdentifierNode(Node):
             return self._fail(handle, result, 'goal refused: the servo does not answer '
                               f'{SERVO}/get_gains (is the servo or stack running?)')
         mode_found = self.status.mode if self.status is not None else 'pid'
-        record = bool(goal.record) or spec.method == 'step'
+        ilc = spec.ilc_iterations > 0
+        record = bool(goal.record) or (spec.method == 'step' and not ilc)
         rec_path = ''
         if record:
             os.makedirs(cfg['record_dir'], exist_ok=True)
@@ -231,6 +234,9 @@ class IdentifierNode(Node):
         records, status_msg, cancelled = [], '', False
         t_wall = time.monotonic()
         timing = {'run_s': 0.0, 'convert_s': 0.0, 'bytes': 0}
+        if ilc:
+            return self._ilc_step(handle, result, goal, spec, cfg, saved, mode_found, rec_path,
+                                  t_wall)
         try:
             for b in blocks:
                 rec, status_msg = self._run_block(spec, b, cfg, timing)
@@ -309,6 +315,108 @@ class IdentifierNode(Node):
         handle.succeed()
         return result
 
+    def _ilc_step(self, handle, result, goal, spec, cfg, saved, mode_found, rec_path, t_wall):
+        """The step with ILC (sec 5.4): flexbot_tuning.shaping.identify_step, the shaper's own
+        routine, through the shaper's servo port (servo/set_trajectory with an added
+        feedforward, run_iteration with the signals, the IMU captured per sample); eqs
+        5.1-5.6 on the best run's ground truth and on its IMU."""
+        from flexbot_tuning import shaping
+        from flexbot_tuning.shaper_node import ServicePort
+        n_it = spec.ilc_iterations
+        if self.port is None:
+            self.port = ServicePort(self, self.group, self.dt,
+                                    float(self.get_parameter('service_timeout').value) +
+                                    cfg['timeout'])
+
+        def feedback(fb):
+            handle.publish_feedback(Identify.Feedback(
+                block=int(fb.iteration), block_count=n_it, frequency=0.0,
+                progress=min(1.0, fb.iteration / n_it), status='ok',
+                message=f'{spec.joint} step {fb.message} (motor error 2-norm '
+                        f'{fb.motor_error_norm:.4g} rad)'))
+        ident = err = None
+        cancelled = False
+        try:
+            r = self._call('set_mode', SetMode.Request(mode='pid'))
+            if r is None or not r.success:
+                raise shaping.ShapingError(f'set_mode pid refused: '
+                                           f'{r.message if r else "no answer"}')
+            ident, notes = shaping.identify_step(
+                self.port, self.params, self.model, spec.j, spec.posture, n_it,
+                amplitude=spec.amplitude, feedback=feedback,
+                cancelled=lambda: handle.is_cancel_requested, record_imu=True,
+                method=idf.STEP_METHOD)
+        except shaping.Cancelled:
+            cancelled = True
+        except shaping.ShapingError as exc:
+            err = str(exc)
+        finally:
+            restore_msg = self._restore(saved, mode_found)
+            if rec_path:
+                r = self._call('rec_stop', StopRecording.Request())
+                if r is None or not r.success:
+                    restore_msg += '; recorder/stop failed'
+        result.record_path = rec_path if goal.record else ''
+        if cancelled:
+            result.message = f'cancelled after the current ILC iteration; servo restored' \
+                             f'{restore_msg}'
+            handle.canceled()
+            return result
+        if err is not None:
+            return self._fail(handle, result, f'{spec.joint} step with ILC stopped: {err}; '
+                              f'servo restored{restore_msg}')
+        st = self._ilc_step_analysis(ident, spec)
+        n_run = len(ident.ilc_norms)
+        res = idf.step_result(spec.joint, st, ident.Jl,
+                              note=f' with ILC ({n_run} iterations, motor error 2-norm '
+                                   f'{ident.ilc_norms[0]:.3g} -> {min(ident.ilc_norms):.3g} rad)')
+        _fill_result(result, res)
+        if goal.plot_dir:
+            result.plot_paths = self._plots(res, spec, goal.plot_dir)
+        result.success = True
+        result.message = (f'{res.message}; {time.monotonic() - t_wall:.1f} s wall'
+                          + (f'; {"; ".join(notes)}' if notes else '') +
+                          f'; servo restored{restore_msg}')
+        self.get_logger().info(result.message)
+        handle.succeed()
+        return result
+
+    def _ilc_step_analysis(self, ident, spec):
+        """The step analysis dict of :func:`identification.step_result` from the shaper's
+        Identified: the ground truth's eqs 5.1-5.6 (done by shaping) and the IMU's on the same
+        (best) run, its window from the end of the move to the end of the hold."""
+        from flexbot_tuning import shaping
+        last = ident.runs[1]
+        j = spec.j
+        t = last.time
+        t0 = shaping.ID_REST + shaping.ID_STEP['rise_time'] + 0.01
+        window = (t0, t0 + shaping.ID_STEP['hold'] - 0.02)
+        n = len(t)
+        sig = {'time': t, 'load_position': last.load, 'load_position_ref': last.load_ref,
+               'motor_position': last.motor, 'excitation': np.zeros((n, 6)),
+               'motor_velocity': np.vstack([np.zeros((1, 6)), np.diff(last.motor, axis=0)]) /
+               last.dt}
+        rec = idf.Record('step', 'ok', last.dt, {}, sig, start_time=0.0)
+        st = {'position': ident.step, 'imu': None, 'imu_error': '', 'window': window,
+              'record': rec}
+        if last.imu is None:
+            st['imu_error'] = 'no IMU sample captured'
+            return st
+        q_hold = np.asarray(spec.posture, float).copy()
+        k = int(round(window[0] / last.dt))
+        q_hold[j] = float(last.load_ref[min(k, n - 1), j])
+        try:
+            direction, _ = idf.imu_direction(self.model, q_hold, j)
+            # the damped frequency looked for within an octave of the nominal antiresonance
+            tm = two_mass_parameters(self.params, j, spec.posture, model=self.model)
+            f_a = math.sqrt(tm.kj / ident.Jl) / (2 * math.pi)
+            st['imu'], st['imu_signal'] = idf.imu_step(t, last.imu, direction, ident.Jl,
+                                                       window, f_range=(0.5 * f_a, 2.0 * f_a))
+            rec.imu_t, rec.imu_acc = t, last.imu
+        except ValueError as exc:
+            st['imu_error'] = str(exc)
+        return st
+
     def _free_losses(self, j):
         """Motor-side viscous damping (motor and load friction, the servo's Table 2.1 velocity
         gain) and Coulomb friction of joint j in the nominal model, for the tone cap."""
@@ -327,7 +435,8 @@ class IdentifierNode(Node):
             q = spec.posture if spec is not None else records[0].signals['load_position_ref'][0]
             Jl = two_mass_parameters(self.params, j, q, model=self.model).Jl
         band = cfg['two_mass_band'] if j in idf.FLEXIBLE else cfg['inertia_band']
-        return idf.identify(records, joint, method, N, Jl=Jl, band=band,
+        friction = float(self.params.motor_coulomb[j]) + float(self.params.load_coulomb[j]) / N
+        return idf.identify(records, joint, method, N, Jl=Jl, band=band, friction=friction,
                             settle=spec.settle if spec is not None else idf.DEFAULT_SETTLE,
                             frequencies=spec.frequencies if spec is not None else None,
                             imu_dir=imu_dir, resolution=cfg['resolution'])

@@ -40,6 +40,8 @@ def parse_args(argv):
                    help='sine-by-sine frequencies [Hz] (default 24 from 1.5 to 40 Hz)')
     p.add_argument('--dwell', type=float, default=0.0, help='sine-by-sine dwell [s] (2)')
     p.add_argument('--settle', type=float, default=0.0, help='settle [s] (1)')
+    p.add_argument('--ilc-iterations', type=int, default=20,
+                   help='step: ILC iterations before the log decrement (sec 5.4; 0 = no ILC)')
     p.add_argument('--posture', default='', help='posture name of the parameter file')
     p.add_argument('--posture-positions', type=float, nargs=6, default=None,
                    help='six load-side angles [rad]')
@@ -61,6 +63,9 @@ def make_goal(a):
     elif g.method == 'sine_by_sine' and not a.from_bag:
         g.frequencies = default_frequencies()
     g.dwell, g.settle, g.posture = a.dwell, a.settle, a.posture
+    if a.ilc_iterations < 0:
+        raise SystemExit(f'--ilc-iterations must be >= 0, got {a.ilc_iterations}')
+    g.ilc_iterations = int(a.ilc_iterations)
     if a.posture_positions:
         g.posture_positions = list(a.posture_positions)
     g.from_bag = os.path.abspath(a.from_bag) if a.from_bag else ''

@@ -386,6 +386,7 @@ class Procedure:
         self.N = np.asarray(params.gear_ratio, float)
         self.original = None          # the Load to restore
         self.stop_when_converged = True
+        self.imu_phases = ('evaluate',)   # phases whose runs the port records the IMU of
         self.notes = []
 
     # ------------------------------------------------------------------ helpers
@@ -396,7 +397,7 @@ class Procedure:
     def _run(self, what: Load, phase, it, joints, q_desired=None):
         self._check_cancel()
         self.port.load(what)
-        self.port.record_imu = phase == 'evaluate'
+        self.port.record_imu = phase in self.imu_phases
         try:
             r = self.port.run()
         finally:
@@ -485,13 +486,15 @@ class Procedure:
         return first, best[0], best[1], norms
 
     # ------------------------------------------------------------------ steps
-    def identify(self, j, iterations):
-        """ILC on a fast step of joint j from the start posture, then eqs 5.1-5.6."""
-        q, dq, ddq = identification_step(j, self._start_q, self.port.dt, rest=ID_REST)
+    def identify(self, j, iterations, amplitude=ID_STEP['amplitude'], method='fit'):
+        """ILC on a fast step of joint j from the start posture, then eqs 5.1-5.6
+        (step_id.identify_from_step with ``method``)."""
+        q, dq, ddq = identification_step(j, self._start_q, self.port.dt, amplitude=amplitude,
+                                         rest=ID_REST)
         p = self.params
         if np.any(q[:, j] > p.position_upper[j]):
             q, dq, ddq = identification_step(j, self._start_q, self.port.dt,
-                                             amplitude=-ID_STEP['amplitude'], rest=ID_REST)
+                                             amplitude=-amplitude, rest=ID_REST)
         # a rest first (ID_REST): the feedforward of the first sample, held while the servo
         # waits for the start (ServoCore.arm), is then the holding torque
         base = Load(q=q, dq=dq, ddq=ddq, label=f'identification step:{JOINT_NAMES[j]}')
@@ -500,7 +503,8 @@ class Procedure:
         t0 = ID_REST + ID_STEP['rise_time'] + 0.01
         try:
             res = identify_from_step(last.time, last.load[:, j], Jl, source='position',
-                                     t_start=t0, t_end=t0 + ID_STEP['hold'] - 0.02)
+                                     method=method, t_start=t0,
+                                     t_end=t0 + ID_STEP['hold'] - 0.02)
         except ValueError as exc:
             raise ShapingError(f'{JOINT_NAMES[j]}: no damped oscillation to identify after '
                                f'{iterations} ILC iterations ({exc})') from exc
@@ -723,6 +727,24 @@ class Procedure:
         """Load the original (unshaped) task again."""
         if self.original is not None:
             self.port.load(self.original)
+
+
+def identify_step(port, params, model, j, q0, iterations, amplitude=ID_STEP['amplitude'],
+                  feedback=None, cancelled=None, record_imu=False, method='fit'):
+    """Sec 5.4's identification on its own (the identifier's ``step`` method calls it; the
+    shaper's :meth:`Procedure.shape` runs the same :meth:`Procedure.identify`): ILC on a fast
+    motor-side step of joint ``j`` from the posture ``q0`` (``iterations`` at most, stopped
+    when converged), then eqs 5.1-5.6 on the ground truth of the best run, with the nominal J_l
+    of ``q0`` (step_id.identify_from_step's ``method``).  With ``record_imu`` the port
+    records the IMU of every ILC run (Run.imu), so the caller can apply eqs 5.1-5.6 to the IMU
+    of the same run.  Returns (Identified, notes);
+    ShapingError / Cancelled as :func:`shape`.  Leaves the last step loaded in the servo."""
+    proc = Procedure(port, params, model, feedback, cancelled)
+    proc._start_q = np.asarray(q0, dtype=float).copy()
+    if record_imu:
+        proc.imu_phases = ('evaluate', 'ilc')
+    return proc.identify(int(j), int(iterations), amplitude=float(amplitude),
+                         method=method), proc.notes
 
 
 def shape(port, params, model, goal, feedback=None, cancelled=None, restore=True):

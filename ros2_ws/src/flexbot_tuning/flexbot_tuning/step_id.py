@@ -44,6 +44,18 @@ Two methods (``method``):
 * ``'peaks'``: the dissertation's reading of the record: the first extremum after t_start and
   the next one of the same sign (scipy.signal.find_peaks with a prominence threshold, refined by
   a parabola through three samples), for clean data.
+* ``'fit_coulomb'``: the damped sinusoid with a Coulomb friction F_c beside the viscous
+  damping (eq 2.9's f_nl,j: the reducer's friction, which eqs 5.1-5.6 leave out).  For
+  x = A cos(omega t + phi) the friction's loss of 4 F_c A per cycle gives, averaged over a cycle,
+  dA/dt = -sigma A - beta, beta = 2 F_c / (pi J_l omega): the envelope (A_0 + beta/sigma)
+  exp(-sigma tau) - beta/sigma, a straight-line part that the exponential alone reads as extra
+  viscous damping (J1 on the stack, a 0.2 rad step with ILC: 14 mrad ringing, the half-cycle
+  peaks fall by 0.20 mrad more than exponentially, F_c 13 N m against the truth's 15; the
+  plain fit's d_1 +64 %, this one's +27 %).  The model is y = c + (exp(-sigma tau) - rho)
+  (a cos(omega_d tau) - b sin(omega_d tau)) while the envelope is positive, 0 after (the
+  oscillation has stopped), rho = beta / (sigma A_0') >= 0 fitted with sigma and omega_d
+  (variable projection again).  zeta, delta, k_j and d_j come from the viscous sigma; F_c
+  (position source only) = pi J_l omega_n beta / 2.
 
 No rclpy here.
 """
@@ -58,7 +70,7 @@ __all__ = ['StepIdResult', 'log_decrement', 'joint_parameters', 'overshoot_peaks
            'fit_damped_sinusoid', 'identify_from_step', 'SOURCES', 'METHODS']
 
 SOURCES = ('position', 'acceleration')
-METHODS = ('fit', 'peaks')
+METHODS = ('fit', 'peaks', 'fit_coulomb')
 TWO_PI = 2.0 * np.pi
 
 
@@ -159,21 +171,29 @@ def overshoot_peaks(t, y, final_value: float = 0.0, t_start=None, t_end=None,
     return float(x1), float(x2), float(t1), float(t2)
 
 
-def _vp_solve(tau, y, sigma, wd):
-    """(c, a, b) by linear least squares for fixed (sigma, omega_d), and the residual."""
+def _vp_solve(tau, y, sigma, wd, rho=0.0):
+    """(c, a, b) by linear least squares for fixed (sigma, omega_d) (and the Coulomb envelope's
+    rho, module docstring), and the residual."""
     e = np.exp(-sigma * tau)
+    if rho:
+        e = np.maximum(e - rho, 0.0)
     A = np.stack([np.ones_like(tau), e * np.cos(wd * tau), -e * np.sin(wd * tau)], axis=1)
     coef, *_ = np.linalg.lstsq(A, y, rcond=None)
     return coef, y - A @ coef
 
 
-def fit_damped_sinusoid(t, y, t_start=None, t_end=None) -> dict:
+def fit_damped_sinusoid(t, y, t_start=None, t_end=None, coulomb: bool = False,
+                        f_range=None) -> dict:
     """Fit y = c + exp(-sigma tau) (a cos(omega_d tau) - b sin(omega_d tau)), tau = t - t_start,
     to the samples in [t_start, t_end] (variable projection: scipy.optimize.least_squares over
     log sigma and omega_d, the linear c, a, b inside).  Start: omega_d at the peak of the
     zero-padded Hann spectrum, sigma the best of a grid of damping ratios.  Returns c, amplitude
     A = |a + j b|, phase phi (y - c = A exp(-sigma tau) cos(omega_d tau + phi)), sigma, omega_d,
-    the RMS residual and the fitted window."""
+    the RMS residual and the fitted window.  ``coulomb``: the envelope with a Coulomb friction
+    (module docstring, 'fit_coulomb'), started from the plain fit; adds 'rho' and 'beta' (the
+    envelope's straight-line decrement rate [units of y per s]).  ``f_range`` (f_lo, f_hi) [Hz]:
+    where the start's spectral peak is looked for (default: everywhere; an IMU record holds
+    other modes and noise above the joint's)."""
     t, y, t0 = _series(t, y, t_start, t_end)
     if t.size < 16:
         raise ValueError(f'the fit needs at least 16 samples after t_start, got {t.size}')
@@ -184,6 +204,8 @@ def fit_damped_sinusoid(t, y, t_start=None, t_end=None) -> dict:
     spec = np.abs(np.fft.rfft(yd * np.hanning(t.size), nfft))
     freqs = np.fft.rfftfreq(nfft, h)
     spec[freqs < 1.5 / (t[-1] - t[0])] = 0.0           # below 1.5 cycles in the window
+    if f_range is not None:
+        spec[(freqs < float(f_range[0])) | (freqs > float(f_range[1]))] = 0.0
     wd0 = TWO_PI * freqs[int(np.argmax(spec))]
     if wd0 <= 0:
         raise ValueError('no oscillation found in the record')
@@ -199,11 +221,31 @@ def fit_damped_sinusoid(t, y, t_start=None, t_end=None) -> dict:
     sol = optimize.least_squares(resid, x0, x_scale=np.array([1.0, 0.01 * wd0]),
                                  xtol=1e-12, ftol=1e-12, gtol=1e-12)
     sigma, wd = float(np.exp(sol.x[0])), float(sol.x[1])
-    (c, a, b), r = _vp_solve(tau, y, sigma, wd)
-    return {'offset': float(c), 'amplitude': float(np.hypot(a, b)),
-            'phase': float(np.arctan2(b, a)), 'sigma': sigma, 'omega_d': wd,
-            'rms_residual': float(np.sqrt(np.mean(r ** 2))), 't_start': float(t0),
-            't_end': float(t[-1]), 'n_samples': int(t.size)}
+    rho = 0.0
+    if coulomb:
+        def resid_c(x):
+            return _vp_solve(tau, y, np.exp(x[0]), x[1], x[2])[1]
+        lo = np.array([-np.inf, 0.5 * wd, 0.0])
+        hi = np.array([np.inf, 2.0 * wd, 0.99])
+        best = None
+        for r0 in (1e-3, 0.05, 0.2):                  # a few starts: the cost is not convex
+            s = optimize.least_squares(resid_c, np.array([np.log(sigma), wd, r0]), bounds=(lo, hi),
+                                       x_scale=np.array([1.0, 0.01 * wd, 0.01]),
+                                       xtol=1e-12, ftol=1e-12, gtol=1e-12)
+            if best is None or s.cost < best.cost:
+                best = s
+        if best.cost < sol.cost:
+            sigma, wd, rho = float(np.exp(best.x[0])), float(best.x[1]), float(best.x[2])
+    (c, a, b), r = _vp_solve(tau, y, sigma, wd, rho)
+    amp = float(np.hypot(a, b))
+    out = {'offset': float(c), 'amplitude': amp,
+           'phase': float(np.arctan2(b, a)), 'sigma': sigma, 'omega_d': wd,
+           'rms_residual': float(np.sqrt(np.mean(r ** 2))), 't_start': float(t0),
+           't_end': float(t[-1]), 'n_samples': int(t.size)}
+    if coulomb:
+        out['rho'] = rho
+        out['beta'] = rho * amp * sigma
+    return out
 
 
 @dataclass
@@ -228,6 +270,7 @@ class StepIdResult:
     method: str
     offset: float
     rms_residual: float = float('nan')
+    coulomb: float = float('nan')       # 'fit_coulomb', position source: F_c [N m], load side
 
     @property
     def f_d(self) -> float:
@@ -236,21 +279,23 @@ class StepIdResult:
 
 
 def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 'fit',
-                       t_start=None, t_end=None, final_value=None) -> StepIdResult:
-    """k_j and d_j of one joint from its load-side response y(t) to a motor-side step
-    (sec 5.3).  ``source`` 'position' (load angle) or 'acceleration' (load-side acceleration,
-    any scale and offset); ``method`` 'fit' or 'peaks' (module docstring); ``t_start``: where
-    the free decay begins (the end of the motor's move; default the first sample), ``t_end``
-    the end of the window.  For the peaks method ``final_value`` is the level the overshoots
-    are measured from (default: the mean of the last fifth of the window for a position, 0 for
-    an acceleration: pass the offset if the signal has one)."""
+                       t_start=None, t_end=None, final_value=None, f_range=None) -> StepIdResult:
+    """k_j and d_j of one joint from its load-side response y(t) to a motor-side step (sec 5.3).
+    ``source`` 'position' (load angle) or 'acceleration' (load-side acceleration, any scale and
+    offset); ``method`` 'fit', 'peaks' or 'fit_coulomb' (module docstring); ``t_start``: where
+    the free decay begins (the end of the motor's move; default the first sample), ``t_end`` the
+    end of the window. For the peaks method ``final_value`` is the level the overshoots are
+    measured from (default: the mean of the last fifth of the window for a position, 0 for an
+    acceleration: pass the offset if the signal has one). ``f_range``: the fit's search band for
+    the damped frequency [Hz] (:func:`fit_damped_sinusoid`)."""
     if source not in SOURCES:
         raise ValueError(f'source must be one of {list(SOURCES)}, got {source!r}')
     if method not in METHODS:
         raise ValueError(f'method must be one of {list(METHODS)}, got {method!r}')
     Jl = _pos('Jl', Jl)
-    if method == 'fit':
-        fit = fit_damped_sinusoid(t, y, t_start, t_end)
+    if method in ('fit', 'fit_coulomb'):
+        fit = fit_damped_sinusoid(t, y, t_start, t_end, coulomb=method == 'fit_coulomb',
+                                  f_range=f_range)
         sigma, wd, phi, amp = fit['sigma'], fit['omega_d'], fit['phase'], fit['amplitude']
         # extrema of exp(-sigma tau) cos(wd tau + phi): tan(wd tau + phi) = -sigma / wd
         k = np.ceil((phi + np.arctan2(sigma, wd)) / np.pi)
@@ -265,7 +310,10 @@ def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 
               'omega_n': float(wd / np.sqrt(1 - zeta ** 2))}
         x1, x2, t1, t2 = float(x1), float(x2), float(t1), float(t1 + td)
         offset, rms = fit['offset'], fit['rms_residual']
+        fc = float(np.pi * Jl * ld['omega_n'] * fit['beta'] / 2) \
+            if method == 'fit_coulomb' and source == 'position' else float('nan')
     else:
+        fc = float('nan')
         if final_value is None:
             if source == 'acceleration':
                 final_value = 0.0
@@ -277,4 +325,4 @@ def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 
         offset, rms = float(final_value), float('nan')
     kj, dj = joint_parameters(ld['delta'], ld['omega_d'], Jl)
     return StepIdResult(ld['delta'], ld['zeta'], ld['omega_d'], ld['omega_n'], kj, dj, Jl,
-                        x1, x2, t1, t2, source, method, offset, rms)
+                        x1, x2, t1, t2, source, method, offset, rms, fc)

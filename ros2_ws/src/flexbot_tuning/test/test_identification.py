@@ -60,11 +60,22 @@ def record(u, g, num, den):
     ({'joint': 'joint_1', 'method': 'sine_by_sine', 'frequencies': []}, 'empty'),
     ({'joint': 'joint_1', 'method': 'sine_by_sine', 'frequencies': [700.0]}, 'quarter'),
     ({'joint': 'joint_1', 'posture': 'nowhere'}, 'unknown posture'),
+    ({'joint': 'joint_1', 'method': 'step', 'ilc_iterations': -1}, 'ilc_iterations'),
+    ({'joint': 'joint_1', 'method': 'step', 'ilc_iterations': 2.5}, 'ilc_iterations'),
     ({'joint': 'joint_1', 'posture_positions': [4.0, 0, 0, 0, 0, 0]}, 'joint limits'),
 ])
 def test_bad_goals(params, goal, why):
     with pytest.raises(ValueError, match=why):
         idf.make_spec(goal, params, DT)
+
+
+def test_step_spec_with_and_without_ilc(params):
+    s = idf.make_spec({'joint': 'joint_1', 'method': 'step', 'ilc_iterations': 20}, params, DT)
+    assert s.ilc_iterations == 20 and s.amplitude == idf.ILC_STEP_AMPLITUDE
+    s = idf.make_spec({'joint': 'joint_1', 'method': 'step'}, params, DT)
+    assert s.ilc_iterations == 0 and s.amplitude == idf.STEP_AMPLITUDE
+    s = idf.make_spec({'joint': 'joint_1', 'method': 'sweep', 'ilc_iterations': 20}, params, DT)
+    assert s.ilc_iterations == 0                  # the frequency methods have no ILC
 
 
 def test_defaults_and_posture(params):

@@ -137,3 +137,40 @@ def test_bad_input_is_rejected():
         identify_from_step(T, eq_5_1(T), JL, t_start=2.0, t_end=1.0)
     with pytest.raises(ValueError, match='overshoot'):
         overshoot_peaks(T, np.exp(-T))               # no oscillation
+
+
+def _coulomb_decay(fc, x0=0.014, t_end=1.0):
+    """A single mass on the reducer spring with viscous d_j and a Coulomb friction F_c
+    (tanh-smoothed at 0.5 mrad/s, as the sim smooths it) released from x0: the free decay."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(_t, z):
+        x, v = z
+        return [v, (-KJ * x - DJ * v - fc * np.tanh(v / 5e-4)) / JL]
+    t = np.arange(0.0, t_end, DT)
+    sol = solve_ivp(rhs, (0.0, t_end), [x0, 0.0], t_eval=t, rtol=1e-10, atol=1e-13,
+                    method='LSODA')
+    return t, sol.y[0]
+
+
+def test_coulomb_envelope_separates_friction_from_damping():
+    """J1's case on the stack (README): 14 mrad ringing with 15 N m of Coulomb friction, which
+    the plain damped sinusoid reads as viscous damping; the Coulomb envelope gives d_j and F_c
+    back (the averaged envelope: within a few percent)."""
+    t, x = _coulomb_decay(15.0)
+    plain = identify_from_step(t, x, JL, 'position', 'fit')
+    res = identify_from_step(t, x, JL, 'position', 'fit_coulomb')
+    assert plain.dj > 1.2 * DJ                          # the friction counted as damping
+    assert res.dj == pytest.approx(DJ, rel=0.05)
+    assert res.coulomb == pytest.approx(15.0, rel=0.1)
+    assert res.kj == pytest.approx(KJ, rel=0.005)
+    assert res.rms_residual < 0.3 * plain.rms_residual
+    # without friction it is the plain fit
+    t, x = _coulomb_decay(0.0)
+    res = identify_from_step(t, x, JL, 'position', 'fit_coulomb')
+    assert res.dj == pytest.approx(DJ, rel=1e-3) and abs(res.coulomb) < 0.05
+    # the acceleration (IMU) source: same decay, same damping
+    acc = np.gradient(np.gradient(_coulomb_decay(15.0)[1], DT), DT)
+    ra = identify_from_step(t[5:-5], acc[5:-5], JL, 'acceleration', 'fit_coulomb',
+                            f_range=(5.0, 20.0))
+    assert ra.dj == pytest.approx(DJ, rel=0.08) and ra.kj == pytest.approx(KJ, rel=0.01)
