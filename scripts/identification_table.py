@@ -276,8 +276,9 @@ def main():
             print(f'| J{jn} | {seed} | {ddb:.2f} dB (at {fat:.3g} Hz) / {ddeg:.1f} deg | '
                   f'{capped} |')
     print('\n| joint | seeds | k_j ground truth id / truth (err %) | d_j ground truth id / truth '
-          '(err %) | k_j IMU (err %) | d_j IMU (err %) |')
-    print('|---|---|---|---|---|---|')
+          '(err %) | k_j IMU (err %) | d_j IMU (err %) | d_j - D_l nominal: ground truth / IMU '
+          '(err %) | F_c [N m] id / truth |')
+    print('|---|---|---|---|---|---|---|---|')
     for jn in a.joints:
         truth, nom = models(jn - 1)
         rs = [(s, r) for m, jj, s, r, w in rows if m == 'step' and jj == jn and r.success]
@@ -291,12 +292,20 @@ def main():
                 else np.nan
         ki = [par(r, 'k_j_imu') for _, r in rs]
         di = [par(r, 'd_j_imu') for _, r in rs]
+        dl = [par(r, 'd_j_less_D_l') for _, r in rs]
+        dli = [par(r, 'd_j_imu_less_D_l') for _, r in rs]
+        fc = [par(r, 'F_c') for _, r in rs]
+        from flexbot_sim.truth import load_truth_params
+        fct = float(load_truth_params().load_coulomb[jn - 1])
         print(f'| J{jn} | {" ".join(str(s) for s, _ in rs)} | {np.mean(kj):.4g} / '
               f'{truth.kj:.4g} ({spread([100 * (x / truth.kj - 1) for x in kj])}) | '
               f'{np.mean(dj):.4g} / {truth.dj:.4g} '
               f'({spread([100 * (x / truth.dj - 1) for x in dj])}) | '
               f'{spread([100 * (x / truth.kj - 1) for x in ki])} | '
-              f'{spread([100 * (x / truth.dj - 1) for x in di])} |')
+              f'{spread([100 * (x / truth.dj - 1) for x in di])} | '
+              f'{spread([100 * (x / truth.dj - 1) for x in dl])} / '
+              f'{spread([100 * (x / truth.dj - 1) for x in dli])} | '
+              f'{np.nanmean(fc):.3g} / {fct:.3g} |')
     if a.no_figures:
         return
     os.makedirs(a.fig_dir, exist_ok=True)

@@ -812,10 +812,12 @@ def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
     return out
 
 
-def step_result(joint, st, Jl, note='') -> Result:
+def step_result(joint, st, Jl, note='', load_damping=None) -> Result:
     """The Result of a step analysis ``st`` ({'position': StepIdResult, 'imu': StepIdResult or
     None, 'imu_error': str, ...}, from :func:`analyse_step` or the identifier's ILC step):
-    k_j, d_j, zeta, omega_d from the ground truth, the IMU's beside them."""
+    k_j, d_j, zeta, omega_d from the ground truth, the IMU's beside them.  With
+    ``load_damping`` (D_l of the nominal model, eq 2.9) also d_j - D_l ('d_j_less_D_l'): with the
+    motor held the decay rate is (d_j + D_l) / (2 J_l), and eq 5.6 reads it all as d_j."""
     p = st['position']
     res = Result(joint, 'step')
     res.step = st
@@ -829,6 +831,18 @@ def step_result(joint, st, Jl, note='') -> Result:
         names += ['k_j_imu', 'd_j_imu', 'zeta_imu', 'omega_d_imu']
         vals += [im.kj, im.dj, im.zeta, im.omega_d]
         units += ['N*m/rad', 'N*m*s/rad', '1', 'rad/s']
+    if np.isfinite(p.coulomb):
+        names.append('F_c')
+        vals.append(p.coulomb)
+        units.append('N*m')
+    if load_damping is not None:
+        names.append('d_j_less_D_l')
+        vals.append(p.dj - float(load_damping))
+        units.append('N*m*s/rad')
+        if im is not None:
+            names.append('d_j_imu_less_D_l')
+            vals.append(im.dj - float(load_damping))
+            units.append('N*m*s/rad')
     res.parameter_names, res.parameter_values, res.parameter_units = names, vals, units
     res.fit_residual = p.rms_residual
     res.resonance = [p.omega_n / (2 * np.pi)]

@@ -369,7 +369,8 @@ class IdentifierNode(Node):
         n_run = len(ident.ilc_norms)
         res = idf.step_result(spec.joint, st, ident.Jl,
                               note=f' with ILC ({n_run} iterations, motor error 2-norm '
-                                   f'{ident.ilc_norms[0]:.3g} -> {min(ident.ilc_norms):.3g} rad)')
+                                   f'{ident.ilc_norms[0]:.3g} -> {min(ident.ilc_norms):.3g} rad)',
+                              load_damping=float(self.params.load_damping[spec.j]))
         _fill_result(result, res)
         if goal.plot_dir:
             result.plot_paths = self._plots(res, spec, goal.plot_dir)
