@@ -11,9 +11,18 @@
 2. The core alone (no ROS): EscTuning steps against an instant fake servo (a quadratic cost),
    i.e. the gradient estimate, eq 3.13 with its gradient, the step-size tree with the sampled
    check, per iteration.
+3. Inside servo/run_iteration (item 7 counts all of it but the sample loop): the composed stack
+   in this process (flexbot_tuning.stack_runner, the same build_stack as the stack process),
+   set_gains (checked) + run_iteration of arc:joint_1 as the tuner sends them, with the
+   supervisor's phases timestamped by wrappers around its methods: the streaming check and arm
+   before the reset, the sim/reset round trip, the settle (reset reply to the first task
+   sample: settle_samples counted from the reset, at the hold's per-sample speed), the sample
+   loop (first to last task sample), the wake-up after the last sample, the result (eq 3.27 and
+   the norms, core.result) and the message building, and the reply's way back.
 The machine's load average is printed with the figures (2 shared CPUs: figures move with it).
 
-Usage: scripts/bench_tuner.py [--iterations 65] [--skip-stack] [--domain N]
+Usage: scripts/bench_tuner.py [--iterations 65] [--skip-stack] [--split-iterations 30]
+       [--stack-log PATH] [--domain N]
 """
 import argparse
 import os
@@ -67,10 +76,98 @@ def core_only(iterations):
     return np.array(times)
 
 
+PHASES = (('set_gains', 'set_gains round trip (outside run_iteration)'),
+          ('call', 'run_iteration request to its callback'),
+          ('pre_reset', 'streaming check + arm, before the reset'),
+          ('reset', 'sim/reset round trip'),
+          ('settle', 'settle: reset reply -> first task sample'),
+          ('loop', 'sample loop (first -> last task sample)'),
+          ('wake', 'last sample -> the response is built'),
+          ('result', 'core.result (eq 3.27, norms)'),
+          ('message', 'IterationResult message, publish'),
+          ('reply', 'the response back to the caller'))
+
+
+def inside_split(iterations, domain):
+    """Section 3 of the module docstring: per-phase times [s] of each iteration, a dict of
+    arrays (the first iteration, which loads the task, left out)."""
+    from flexbot_control.cascade import TABLE_3_1_INITIAL
+
+    from flexbot_tuning.stack_runner import StackRunner
+    r = StackRunner(domain, log_level='warn')
+    sup, core = r.supervisor, r.nodes[1].core
+    t = {}
+
+    def stamp(obj, name, key):
+        f = getattr(obj, name)
+
+        def w(*args, **kw):
+            t.setdefault(key + '_in', time.perf_counter())
+            out = f(*args, **kw)
+            t[key + '_out'] = time.perf_counter()
+            return out
+        setattr(obj, name, w)
+    for obj, name, key in ((sup, '_run', 'run'), (sup, '_respond', 'respond'),
+                           (core, 'result', 'result'), (core, '_finish', 'finish')):
+        stamp(obj, name, key)
+    call = sup._call
+
+    def timed_call(client, request, timeout):
+        if client is not sup.c_reset:
+            return call(client, request, timeout)
+        t['reset_in'] = time.perf_counter()
+        out = call(client, request, timeout)
+        t['reset_out'] = time.perf_counter()
+        return out
+    sup._call = timed_call
+    run_sample = core._run_sample
+
+    def first_sample(*args):
+        if core.i == 0:
+            t['start'] = time.perf_counter()
+        return run_sample(*args)
+    core._run_sample = first_sample
+    rows = []
+    try:
+        r.set_trajectory('arc:joint_1')
+        r.set_mode('pid')
+        base = {k: np.array(v, float) for k, v in TABLE_3_1_INITIAL.items()}
+        for k in range(iterations + 1):
+            g = {key: v.copy() for key, v in base.items()}
+            g['kp'][0] *= 1.0 + 0.01 * (k % 3)          # a gain change per iteration
+            t0 = time.perf_counter()
+            r.set_gains(g)
+            t1 = time.perf_counter()
+            t.clear()
+            res = r.run_iteration(False).result
+            t2 = time.perf_counter()
+            if res.status != 'ok' or 'start' not in t or 'reset_in' not in t:
+                raise RuntimeError(f'iteration {k}: {res.status} {res.message}')
+            rows.append({'set_gains': t1 - t0, 'call': t['run_in'] - t1,
+                         'pre_reset': t['reset_in'] - t['run_in'],
+                         'reset': t['reset_out'] - t['reset_in'],
+                         'settle': t['start'] - t['reset_out'],
+                         'loop': t['finish_out'] - t['start'],
+                         'wake': t['respond_in'] - t['finish_out'],
+                         'result': t['result_out'] - t['result_in'],
+                         'message': (t['respond_out'] - t['respond_in'])
+                         - (t['result_out'] - t['result_in']),
+                         'reply': t2 - t['run_out'], 'samples': res.samples})
+    finally:
+        r.close()
+    rows = rows[1:]
+    return {k: np.array([row[k] for row in rows], dtype=float) for k in rows[0]}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--iterations', type=int, default=65)
     ap.add_argument('--skip-stack', action='store_true')
+    ap.add_argument('--stack-log', default=None,
+                    help='keep the stack process\'s log here (its per-iteration lines show '
+                    'where the wall time of section 1 went)')
+    ap.add_argument('--split-iterations', type=int, default=30,
+                    help='iterations of section 3 (0: skip it)')
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS domain of the stack (default: a random one in 30-89)')
     a = ap.parse_args()
@@ -79,30 +176,53 @@ def main():
     print(f'core alone, {t.size} iterations: mean {t.mean():.1f} ms, median '
           f'{np.median(t):.1f} ms, p90 {np.percentile(t, 90):.1f} ms, max {t.max():.1f} ms '
           f'(iteration 1 builds the barrier: {t[0]:.1f} ms)')
-    if a.skip_stack:
-        return
-    from flexbot_msgs.action import Tune
-    from flexbot_msgs.msg import JointGains
-    g = TuningGraph(a.domain, {'output_dir': ''})
-    try:
-        goal = Tune.Goal(joints=['joint_1'], task='arc:joint_1', iterations=a.iterations,
-                         apply_final=False)
-        goal.initial_gains = [JointGains(name='joint_1', kp=10.0, kv=0.23, ki=0.1)]
-        r, wall = g.tune(goal, progress('bench'))
-        sys.stderr.write('\n')
-        tm = g.tuner.last_timing
-    finally:
-        g.close()
-    own = np.array(tm['tuner_times']) * 1e3
-    servo = np.array(tm['servo_times'])
-    n = len(own)
-    print(f'end to end, joint_1, {n} iterations of arc:joint_1: {wall:.1f} s wall '
-          f'({wall / n:.2f} s per iteration), of which in servo/run_iteration '
-          f'{servo.sum():.1f} s ({servo.mean():.2f} s per iteration); result: {r.message}')
-    print(f"tuner's own time per iteration: mean {own.mean():.1f} ms, median "
-          f'{np.median(own):.1f} ms, p90 {np.percentile(own, 90):.1f} ms, max {own.max():.1f} ms;'
-          f' of it the quick servo round trips (set_gains with the servo\'s check, ...) '
-          f'{1e3 * tm["round_trips"] / n:.1f} ms per iteration on average')
+    own = None
+    if not a.skip_stack:
+        from flexbot_msgs.action import Tune
+        from flexbot_msgs.msg import JointGains
+        g = TuningGraph(a.domain, {'output_dir': ''}, log_path=a.stack_log)
+        try:
+            goal = Tune.Goal(joints=['joint_1'], task='arc:joint_1', iterations=a.iterations,
+                             apply_final=False)
+            goal.initial_gains = [JointGains(name='joint_1', kp=10.0, kv=0.23, ki=0.1)]
+            r, wall = g.tune(goal, progress('bench'))
+            sys.stderr.write('\n')
+            tm = g.tuner.last_timing
+        finally:
+            g.close()
+        own = np.array(tm['tuner_times']) * 1e3
+        servo = np.array(tm['servo_times'])
+        n = len(own)
+        print(f'end to end, joint_1, {n} iterations of arc:joint_1: {wall:.1f} s wall '
+              f'({wall / n:.2f} s per iteration), of which in servo/run_iteration '
+              f'{servo.sum():.1f} s ({servo.mean():.2f} s per iteration); result: {r.message}')
+        print(f"tuner's own time per iteration: mean {own.mean():.1f} ms, median "
+              f'{np.median(own):.1f} ms, p90 {np.percentile(own, 90):.1f} ms, max '
+              f'{own.max():.1f} ms;'
+              f' of it the quick servo round trips (set_gains with the servo\'s check, ...) '
+              f'{1e3 * tm["round_trips"] / n:.1f} ms per iteration on average')
+    inside = None
+    if a.split_iterations > 0:
+        import random
+        dom = a.domain + 1 if a.domain is not None else random.randint(30, 89)
+        sp = inside_split(a.split_iterations, dom)
+        n = len(sp['loop'])
+        print(f'inside servo/run_iteration, {n} iterations of arc:joint_1 in process '
+              f'(section 3; median / mean / p90 ms):')
+        for key, label in PHASES:
+            v = sp[key] * 1e3
+            print(f'  {label:48s} {np.median(v):7.1f} {v.mean():7.1f} '
+                  f'{np.percentile(v, 90):7.1f}')
+        per = sp['loop'] / sp['samples'] * 1e6
+        print(f'  (sample loop {np.median(per):.0f} us per task sample)')
+        inside = sum(np.median(sp[k]) for k in ('call', 'pre_reset', 'reset', 'settle', 'wake',
+                                                  'result', 'message', 'reply')) * 1e3
+        print(f'  inside run_iteration but not the sample loop: {inside:.1f} ms per iteration '
+              f'(sum of medians), of it the settle {1e3 * np.median(sp["settle"]):.1f} ms')
+        if own is not None:
+            print(f"tuner's own time by item 7 (everything but the sample loop): "
+                  f'{own.mean():.1f} ms outside run_iteration (mean, section 1) + {inside:.1f} ms '
+                  f'inside = {own.mean() + inside:.1f} ms per iteration')
     print(f'({load_average()} at the end)')
 
 
