@@ -238,3 +238,19 @@ def test_a_cost_spike_is_kept_out_of_the_gradient_and_steps_stay_small():
     steps = np.abs(np.diff(c, axis=0)) / c[:-1]
     assert steps.max() <= 0.1 + 1e-12
     assert s.history[-1].performance < s.history[0].performance
+
+
+def test_the_scaling_reaches_the_seeker_and_is_reported():
+    run, s = run_all(cfg(iterations=30), FakeServo())
+    assert run.seeker.scaling == 'adaptive'
+    assert all(math.isnan(h.scale) for h in s.history[:19])      # no update before the window
+    assert all(1 / 64 <= h.scale <= 16 for h in s.history[19:-1])   # c_k of each update
+    assert math.isnan(s.history[-1].scale)                       # the final iteration: none
+    fixed = T.EscTuning(cfg(iterations=30), FakeServo(), [TM1], scaling='amplitude')
+    fixed.start()
+    fixed.step()
+    assert fixed.seeker.scaling == 'amplitude' and fixed.seeker.scale is None
+    servo = FakeServo()
+    with pytest.raises(T.TuneError, match='scaling'):
+        T.EscTuning(cfg(), servo, [TM1], scaling='newton')
+    assert servo.log == []                                       # nothing sent
