@@ -199,8 +199,8 @@ class ProcessGroup:
 
 class ComposedStack(StackRunner):
     """The composed stack (flexbot_control.stack.build_stack) in a context of its own, started
-    with ``args`` (e.g. ['--ros-args', '-p', 'sim:mode:=realtime']): the loop nodes spin on an
-    EventsExecutor thread as in `ros2 run flexbot_control stack`, the supervisor on its own
+    with ``args`` (e.g. ['--ros-args', '-p', 'sim:mode:=realtime']): the loop nodes spin on the
+    loop executor thread of `ros2 run flexbot_control stack`, the supervisor on its own
     executor; ``call(srv_type, name, request, timeout)`` from a client node. ``nodes[0]`` is
     the sim, ``supervisor`` the servo supervisor. close() tears everything down.
     (flexbot_tuning.stack_runner.StackRunner, the runner the studies and scripts use.)"""

@@ -694,19 +694,23 @@ def _spin_quietly(executor):
         pass
 
 
-def spin_loop_process(loop_nodes, supervisor, ready_message=None, side_nodes=()):
+def spin_loop_process(loop_nodes, supervisor, ready_message=None, side_nodes=(),
+                      per_sample_topics=True):
     """The body of the servo and stack processes: the supervisor on its own executor thread,
-    `loop_nodes` on one EventsExecutor in this thread until the context shuts down (Ctrl-C,
-    SIGTERM), then everything torn down. ``side_nodes`` (the tuning nodes composed with
-    ``stack --with-tuning``) each get a MultiThreadedExecutor thread of their own: their long
-    actions block a thread while they wait for the supervisor's services. Returns 0."""
+    `loop_nodes` on one loop executor in this thread until the context shuts down (Ctrl-C,
+    SIGTERM), then everything torn down: an EventsExecutor when the samples arrive as topics,
+    a SingleThreadedExecutor when they are handed over in process (``per_sample_topics``
+    False; see flexbot_runtime.spinning.make_loop_executor). ``side_nodes`` (the tuning nodes
+    composed with ``stack --with-tuning``) each get a MultiThreadedExecutor thread of their
+    own: their long actions block a thread while they wait for the supervisor's services.
+    Returns 0."""
     sup_exec = None
     side_execs = []
     try:
         sup_exec, _ = spin_supervisor(supervisor)
         for n in side_nodes:
             side_execs.append(spin_supervisor(n, num_threads=4, name=n.get_name())[0])
-        executor = make_loop_executor()
+        executor = make_loop_executor(per_sample_topics=per_sample_topics)
         for n in loop_nodes:
             executor.add_node(n)
         if ready_message:

@@ -1,13 +1,15 @@
 """`ros2 run flexbot_control stack`: sim + servo (+ recorder) composed in one process.
 
 The fast path of DESIGN.md section 5: the simulator node, the servo loop node and the recorder
-(recording from the start with ``--record PATH``, else on recorder/start) share one
-EventsExecutor in the main thread. By default the sim hands each sample to the servo loop in
-process and steps with the torque it returns, the way ros2_control's controller manager calls
-read, update and write of a hardware interface (``--coupling direct``); every topic is still
-published, the motor command included, so observers and the recorder see what separate
-processes would send. ``--coupling topics`` makes the servo answer over the topics instead (an
-in-process DDS round trip per sample). The servo's supervision node (its services) spins on its
+(recording from the start with ``--record PATH``, else on recorder/start) share one executor
+in the main thread (flexbot_runtime.spinning.make_loop_executor: a SingleThreadedExecutor with
+the direct coupling, whose samples never pass through it; an EventsExecutor with the topics).
+By default the sim hands each sample to the servo loop in process and steps with the torque it
+returns, the way ros2_control's controller manager calls read, update and write of a hardware
+interface (``--coupling direct``); every topic is still published, the motor command
+included, so observers and the recorder see what separate processes would send. ``--coupling
+topics`` makes the servo answer over the topics instead (an in-process DDS round trip per
+sample). The servo's supervision node (its services) spins on its
 own executor thread, as in the separate `servo` executable. ``--with-tuning`` also composes the
 tuner, identifier and shaper nodes of flexbot_tuning (loaded by their registered component
 names, each on its own executor thread); without it they run as their own `ros2 run
@@ -129,12 +131,14 @@ def main(args=None):
         rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
         rclpy.try_shutdown()
         return 2
+    direct = opts.coupling == 'direct'
     code = spin_loop_process(
         nodes, supervisor,
         'stack ready: ' + ', '.join(n.get_name() for n in nodes)
-        + f' on one EventsExecutor ({opts.coupling} coupling); servo_supervisor on its own'
+        + f' on one {"SingleThreadedExecutor" if direct else "EventsExecutor"} '
+        f'({opts.coupling} coupling); servo_supervisor on its own'
         + (f'; {", ".join(n.get_name() for n in side)} on theirs' if side else ''),
-        side_nodes=side)
+        side_nodes=side, per_sample_topics=not direct)
     # nodes destroyed, record finished: a callback still waiting (a run_iteration or a goal
     # cut off by SIGTERM) must not keep the process, an orphan, alive for its timeout
     from flexbot_runtime.orphans import end_despite_stuck_callbacks

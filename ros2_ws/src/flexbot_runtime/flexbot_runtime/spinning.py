@@ -45,8 +45,21 @@ def spin_until_shutdown(executor, context=None, slice_sec=0.5):
         pass                                   # the shutdown this waits for
 
 
-def make_loop_executor(context=None):
-    """The executor of a per-sample loop node (see the module docstring)."""
+def make_loop_executor(context=None, per_sample_topics=True):
+    """The executor of a per-sample loop node (see the module docstring).
+
+    ``per_sample_topics=False`` (the composed stack's direct coupling, where each sample is
+    handed over in process and the executor only runs the sim's wall-clock slices, the status
+    timers, the services and the recorder): rclpy's SingleThreadedExecutor instead. There the
+    EventsExecutor's speed buys nothing and its service dispatch was found unreliable (issue
+    15): with the sim stepping in 4 ms timer slices on it, a /flexbot/sim/reset request was in
+    the sim's reader within 15 ms (taken by a probe from the timer) but dispatched only 0.03 s
+    to 23 s later, growing over an ESC run (the rmw's new-request event came late or not at
+    all; the waitset executors of the supervisor and the tuning nodes in the same process got
+    theirs within 50 ms). A waitset executor looks at the readers every time it waits."""
+    if not per_sample_topics:
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
 

@@ -5,12 +5,13 @@ harness.ComposedStack):
 
 * :class:`StackRunner` builds flexbot_control.stack.build_stack (the simulated robot and the
   servo, as ``ros2 run flexbot_control stack`` does) in an rclpy Context of its own on one ROS
-  domain, in this process: the loop nodes spin on an EventsExecutor thread
-  (flexbot_runtime.spinning), the supervisor on its own executor, and a client node, spun only
-  while a call waits, calls the servo's services with a timeout (:meth:`StackRunner.call`; one
-  client per service name, kept).  Helpers for the servo's services raise :class:`Refused` with
-  the servo's message when it says no; :meth:`StackRunner.iterate` runs one iteration of a task
-  with gains forced (pid) or with C_t in DOB mode.  :meth:`StackRunner.close` tears it down.
+  domain, in this process: the loop nodes spin on a loop executor thread
+  (flexbot_runtime.spinning.make_loop_executor), the supervisor on its own executor, and a
+  client node, spun only while a call waits, calls the servo's services with a timeout
+  (:meth:`StackRunner.call`; one client per service name, kept).  Helpers for the servo's
+  services raise :class:`Refused` with the servo's message when it says no;
+  :meth:`StackRunner.iterate` runs one iteration of a task with gains forced (pid) or with C_t
+  in DOB mode.  :meth:`StackRunner.close` tears it down.
 * :func:`run_jobs` runs independent jobs ``fn(runner, job)`` on ``workers`` such stacks, each in
   a process of its own (spawned, on ROS domain ``domain_id + k``), and returns the results in
   the jobs' order.  Every iteration resets the sim to the task's start with the same noise
@@ -67,7 +68,10 @@ class StackRunner:
             self.nodes, self.supervisor = build_stack(self.ctx, with_recorder=with_recorder,
                                                       coupling=coupling)
             self.sim = self.nodes[0]
-            self._loop_exec = make_loop_executor(self.ctx)
+            # direct coupling: a waitset executor (make_loop_executor; the EventsExecutor
+            # dispatched sim/reset late there, issue 15)
+            self._loop_exec = make_loop_executor(self.ctx,
+                                                 per_sample_topics=coupling == 'topics')
             for n in self.nodes:
                 self._loop_exec.add_node(n)
             self._sup_exec, _ = spin_supervisor(self.supervisor, self.ctx)
@@ -76,7 +80,7 @@ class StackRunner:
                                              name='stack-runner-loop')
             self._spinner.start()
             self.client = rclpy.create_node(client_name, context=self.ctx)
-            self._client_exec = make_loop_executor(self.ctx)
+            self._client_exec = make_loop_executor(self.ctx, per_sample_topics=False)
             self._client_exec.add_node(self.client)
         except BaseException:
             self.ctx.try_shutdown()
