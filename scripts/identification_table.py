@@ -55,7 +55,7 @@ class IdentificationStack:
         self.sup.set_parameters([Parameter('seed', value=int(seed))])
         for n in nodes:
             self.graph.add(n)
-        self.sup_exec, _ = spin_supervisor(self.sup, self.graph.context)
+        self.sup_exec, self.sup_thread = spin_supervisor(self.sup, self.graph.context)
         self.graph.nodes.insert(0, self.sup)
         self.ident = IdentifierNode(context=self.graph.context, parameter_overrides=[
             Parameter('record_dir', value=record_dir),
@@ -64,10 +64,18 @@ class IdentificationStack:
         self.exec = MultiThreadedExecutor(num_threads=4, context=self.graph.context)
         self.exec.add_node(self.ident)
         self.exec.add_node(self.cnode)
-        threading.Thread(target=self.exec.spin, daemon=True).start()
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
         self.action = ActionClient(self.cnode, Identify, ACTION)
         if not self.action.wait_for_server(timeout_sec=10.0):
             raise RuntimeError('identifier not found')
+
+    def _spin(self):
+        # spin_once until close() says stop, so close() can join this thread before it shuts
+        # the executor down and destroys the nodes (see close)
+        while not self._stop.is_set() and self.graph.context.ok():
+            self.exec.spin_once(timeout_sec=0.1)
 
     def identify(self, verbose=True, **fields):
         fb = []
@@ -90,10 +98,18 @@ class IdentificationStack:
         return rf.result().result, time.monotonic() - t0
 
     def close(self):
+        # the spin thread is stopped and joined before the executor is shut down and the nodes
+        # destroyed: Executor.shutdown() does not wait for a thread in spin(), which may still
+        # be building a wait set from the nodes' entities or the executor's own guard condition
+        # (the full reproduce's J2/J3: "cannot use Destroyable because destruction was
+        # requested" in that thread when the identifier node was destroyed under it)
+        self._stop.set()
+        self.thread.join(timeout=5.0)
         self.exec.shutdown(timeout_sec=2.0)
         self.ident.destroy_node()
         self.cnode.destroy_node()
         self.sup_exec.shutdown(timeout_sec=2.0)
+        self.sup_thread.join(timeout=5.0)
         self.graph.close()
 
 
