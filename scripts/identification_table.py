@@ -181,6 +181,8 @@ def main():
     ap.add_argument('--record-dir', default='/tmp/flexbot_identification',
                     help="the identifier's record_dir")
     a = ap.parse_args()
+    from flexbot_runtime.heap import release_large_blocks
+    release_large_blocks()      # the signals' MB-sized blocks back to the system when freed
     from flexbot_description.linearize import antiresonance_resonance
     from flexbot_tuning import identification_plots as ip
     def sbs_for(j):

@@ -52,6 +52,8 @@ def main():
                     help='only the square part (J2, J3 identified as in the full run), with '
                     'these k_1, d_1 (e.g. those the full run identified)')
     opts = ap.parse_args()
+    from flexbot_runtime.heap import release_large_blocks
+    release_large_blocks()      # the signals' MB-sized blocks back to the system when freed
     import pinocchio as pin
 
     from flexbot_description.linearize import two_mass_parameters
@@ -68,13 +70,13 @@ def main():
         truth = None
     ctx, port = compose()
     t_all = time.monotonic()
-    rows = []
 
     def run(label, goal, plots=None):
         t0 = time.monotonic()
         out = shape(port, nom, model, goal)
         wall = time.monotonic() - t0
-        rows.append((label, out, wall))
+        # nothing keeps ``out`` after its line and plots: each holds two whole runs' signals
+        # (a list of every outcome, never read, held them all to the end of the run)
         own = out.load_error_after_own
         ib, ia = (np.linalg.norm(x) for x in (out.imu_error_before, out.imu_error_after))
         wins = ' '.join(f'{w[0]:.1f}-{w[1]:.1f}s {w[2]:.3g}->{w[3]:.3g} {w[4]:+.0f}%'

@@ -1,0 +1,52 @@
+"""flexbot_runtime.heap: large blocks go back to the system when freed (the table scripts'
+memory over a run, issue 15 item 5)."""
+import ctypes.util
+import subprocess
+import sys
+
+import pytest
+
+from flexbot_runtime.heap import release_large_blocks
+
+# Large transient blocks of growing size, each followed by a small block that stays, as the
+# signals of iterations of growing length among the objects a run keeps. With glibc's dynamic
+# mmap threshold (raised by the first large block freed) they come from the heap and each
+# freed one stays a hole in it; with the threshold fixed each is an mmap of its own.
+CHILD = """
+import sys
+from flexbot_runtime.heap import release_large_blocks
+if sys.argv[1] == 'fixed':
+    assert release_large_blocks()
+def rss():
+    with open('/proc/self/statm') as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+big = bytearray(16 << 20)
+del big
+before = rss()
+keep = []
+for k in range(10):
+    big = bytearray((8 + k) << 20)
+    keep.append(bytearray(1000))
+    del big
+print(rss() - before)
+"""
+
+
+def _growth(mode):
+    out = subprocess.run([sys.executable, '-c', CHILD, mode], capture_output=True, text=True,
+                         timeout=60, check=True).stdout
+    return float(out.strip().splitlines()[-1])
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux') or not ctypes.util.find_library('c'),
+                    reason='glibc only')
+def test_freed_large_blocks_leave_the_process():
+    default, fixed = _growth('default'), _growth('fixed')
+    assert default > 16.0, f'the test no longer shows the retention ({default:.1f} MB)'
+    assert fixed < 5.0, f'{fixed:.1f} MB stayed with the threshold fixed'
+
+
+@pytest.mark.parametrize('bad', [0, 4095, (32 << 20) + 1, -1])
+def test_a_threshold_outside_glibcs_bounds_is_refused(bad):
+    with pytest.raises(ValueError, match='threshold'):
+        release_large_blocks(bad)
