@@ -85,11 +85,36 @@ deflection theta/N - q - q~ by 1/N - A h cos(h theta + phi) per motor radian; in
 that hold the modes the motor moves by a few hundredths of a radian, so the load sees a ratio
 N_e fixed by the posture (J2 at its posture: up to 1.09 N), while eq 2.10 feeds the reducer
 torque back with 1/N.  The motor side then shows k_j / (N N_e) and no fit of u -> dtheta_m
-alone can tell N_e from k_j (-6 % on k_2).  The load side's record (the sim's ground truth,
-IterationSignals.load_position) gives the transmissibility theta_l / theta_m, which is fitted
-together with u -> dtheta_m below 0.8 x the antiresonance (T_BELOW; there it is
-N_e^-1 / (1 - (w/w_a)^2) whatever the amplitude-dependent friction does to the notch) and
-separates them.  Without a load record the fit is the motor side's alone.  J4-J6 the damped
+alone can tell N_e from k_j (-6 % on k_2).  The load side seen by the tool IMU gives the
+transmissibility theta_l / theta_m, which is fitted together with u -> dtheta_m below 0.8 x the
+antiresonance (T_BELOW; there it is N_e^-1 / (1 - (w/w_a)^2) whatever the amplitude-dependent
+friction does to the notch) and separates them.  Without the IMU over every iteration the fit is
+the motor side's alone.
+
+**The load side from the IMU** (sec 2.5's third measurement; a real M-16iB has no load
+encoder, and the sim's ground truth IterationSignals.load_position is never used for an
+estimate, DESIGN.md sec 7): /flexbot/imu's specific force f in tool0, captured per servo sample
+on the iteration's grid (or read back from a record; IterationSignals.tool_acceleration is not
+filled by the servo).  Linearised about the identification posture with the NOMINAL kinematics
+(:func:`imu_load`), a load-side deflection theta_k of joint k gives f = V_k theta_k'' + G_k
+theta_k: V_k the LOCAL Jacobian's linear column (r d: lever arm and direction), G_k = e_k x R^T g
+the tool's tilt under gravity (f = a - R^T g; 0 for J1's vertical axis).  Joint j is solved for
+together with the flexible joints whose axes are parallel to its own (J2 with J3): at J2's folded
+posture the tool0 origin is 0.037 m from J2's axis and 0.74 m from J3's, so J3's small
+deflection under J2's excitation (its mode at 9.5-11 Hz) would swamp J2's in the projection on
+d_2 alone (measured: +0.4..+0.65 dB on T at 10-15 Hz, k_2 -6.4 %); with the two columns, the x
+and z axes of the IMU separate them (least squares, ImuLoad.projection p(w), theta_j = p . f).
+T = (p . H_u->f) / (p . H_u->z), z = V_j theta_m'' + G_j theta_m the same operator on the motor
+encoder (central differences), from the sweep's H1 or the tone's lock-in: dividing by the
+operator at the bin's centre instead was biased by the leakage over a bin, which weights w^2
+unevenly (0.4 dB in the lowest bins, N_e +2.9 % on a linear model: test_identification).  What
+the projection neglects: the joints with non-parallel axes (J1 under J2's excitation, the
+wrist's modes, 30-65 Hz, above the fit band) and a third parallel axis (J5, whose deflection the
+IMU's two in-plane axes cannot separate from J2's and J3's); the centripetal terms (second order
+in the oscillation's velocity); the nominal model's kinematic errors in V and G; the IMU's noise
+and bias (the bias is constant: the detrending removes it).
+
+J4-J6 the damped
 inertia of eq 3.17 (fitting.fit_damped_inertia, 1-8 Hz) with the frequency up to which it
 holds.
 
@@ -121,7 +146,7 @@ __all__ = ['JOINT_NAMES', 'METHODS', 'DEFAULT_AMPLITUDE', 'STEP_AMPLITUDE', 'Spe
            'Record', 'FrfEstimate', 'Result', 'make_spec', 'plan_blocks', 'default_frequencies',
            'estimate_frf', 'fit_response', 'analyse_step', 'identify', 'step_points',
            'step_result', 'imu_step',
-           'imu_direction', 'check_record', 'default_posture', 'tone_excursion',
+           'imu_direction', 'imu_load', 'ImuLoad', 'imu_on_grid', 'check_record', 'default_posture', 'tone_excursion',
            'tone_amplitude', 'DECOUPLED_Q3']
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
@@ -471,9 +496,9 @@ class FrfEstimate:
     """Closed-loop u_ref -> encoder velocity (G_cl, sampled), the open-loop u -> dtheta_m (G,
     continuous), coherence (sweep) or 1 - 10^(-snr/10) (sine by sine), the standard error of
     G_cl, per point; method 'sweep' or 'sine_by_sine'; ``T`` the transmissibility
-    theta_l / theta_m from the load side's record (the sim's ground truth) when the records
-    hold it (None otherwise): the ratio of u_ref -> theta_l to u_ref -> theta_m, in which the
-    loop cancels (both are driven by the same applied torque)."""
+    theta_l / theta_m with theta_l from the tool IMU (module docstring) when every record holds
+    it (None otherwise): the ratio of u_ref -> theta_l to u_ref -> theta_m, in which the loop
+    cancels (both are driven by the same applied torque)."""
     f: np.ndarray
     G_cl: np.ndarray
     G: np.ndarray
@@ -482,7 +507,7 @@ class FrfEstimate:
     method: str
     blocks: list = field(default_factory=list)
     amplitude: np.ndarray | None = None     # the injected torque's amplitude [N m], per point
-    T: np.ndarray | None = None             # theta_l / theta_m (load side measured), per point
+    T: np.ndarray | None = None             # theta_l / theta_m (theta_l from the IMU), per point
     T_coherence: np.ndarray | None = None   # coherence (sweep) or 1 - 10^(-snr/10) of theta_l
 
 
@@ -546,29 +571,136 @@ def _to_open_loop(f, G_cl, C, dt):
     return frf.sampled_to_continuous(f, P, dt, output='velocity_bd')
 
 
-def _has_load(rec: Record, j) -> bool:
-    """The record holds the load side's position of joint j: every sample, finite, moving."""
-    q = rec.signals.get('load_position')
-    if q is None or np.shape(q)[0] != np.shape(rec.signals['time'])[0]:
-        return False
-    q = np.asarray(q)[:, j]
-    return bool(np.all(np.isfinite(q))) and float(np.ptp(q)) > 0.0
+@dataclass
+class ImuLoad:
+    """How the tool IMU sees joint j's load side at a posture (module docstring, the load side
+    from the IMU), in tool0: ``V`` (3, m) the linear Jacobian columns [m] and ``G`` (3, m) the
+    gravity tilt terms e_k x R^T g [m/s^2 per rad] of joint j (column 0) and of the flexible
+    joints whose axes are parallel to j's (``joints``, j first): a deflection theta_k gives
+    f = V_k theta_k'' + G_k theta_k."""
+    V: np.ndarray
+    G: np.ndarray
+    joints: tuple = ()
+
+    @property
+    def lever(self):
+        """r [m]: the tool0 origin's acceleration per unit acceleration of joint j."""
+        return float(np.linalg.norm(self.V[:, 0]))
+
+    @property
+    def direction(self):
+        """d: that acceleration's unit vector in tool0."""
+        return self.V[:, 0] / self.lever
+
+    @property
+    def gravity(self):
+        """g_p = d.(e x R^T g) [m/s^2 per rad]: d.f = (g_p - r w^2) theta_j."""
+        return float(self.direction @ self.G[:, 0])
+
+    def columns(self, f):
+        """(nf, 3, m): f(jw) per unit theta_k(jw), -w^2 V_k + G_k."""
+        w2 = (2.0 * np.pi * np.atleast_1d(np.asarray(f, dtype=float))) ** 2
+        return -w2[:, None, None] * self.V[None] + self.G[None]
+
+    def projection(self, f):
+        """(nf, 3): p(w) with theta_j(jw) = p . f(jw) (least squares over the m columns: the
+        first row of their pseudo-inverse; p . c_j = 1)."""
+        return np.linalg.pinv(self.columns(f))[:, 0, :]
+
+    def operator(self, x, dt):
+        """(n, 3): V_j x'' + G_j x of a sampled signal (central second difference, zero phase;
+        the end samples repeat their neighbours'): what the IMU reads of theta_j, applied to
+        the motor position for the sweep's T (estimate_frf)."""
+        x = np.asarray(x, dtype=float)
+        a = np.empty_like(x)
+        a[1:-1] = (x[2:] - 2.0 * x[1:-1] + x[:-2]) / dt ** 2
+        a[0], a[-1] = a[1], a[-2]
+        return np.outer(a, self.V[:, 0]) + np.outer(x, self.G[:, 0])
+
+
+def imu_load(model, q, j, frame='tool0', companions=None) -> ImuLoad:
+    """:class:`ImuLoad` of joint j at posture q from ``model`` (the NOMINAL kinematics: the
+    LOCAL frame Jacobian's columns, linear part v and angular part e, and tool0's rotation R for
+    gravity's tilt term e x R^T g).  ``companions`` (default: the other flexible joints, J1-J3,
+    whose axes are parallel to j's within 1 deg and that move the IMU) are solved for beside
+    theta_j: at J2's folded posture the tool0 origin is 0.037 m from J2's axis and 0.74 m from
+    J3's, so J3's deflection would swamp J2's in d.f.  ValueError when j barely moves the IMU."""
+    import pinocchio as pin
+    data = model.createData()
+    fid = model.getFrameId(frame)
+    q = np.asarray(q, float)
+    pin.framesForwardKinematics(model, data, q)
+    J = np.asarray(pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL))
+    g_t = data.oMf[fid].rotation.T @ np.asarray(model.gravity.linear, float)
+    r = float(np.linalg.norm(J[:3, j]))
+    if r < 1e-3:
+        raise ValueError(f'joint {j + 1} barely moves the IMU at this posture (lever arm '
+                         f'{r:.2g} m): the IMU cannot see its load side')
+    if companions is None:
+        ej = J[3:, j] / max(np.linalg.norm(J[3:, j]), 1e-12)
+        companions = [k for k in FLEXIBLE if k != j and
+                      abs(ej @ J[3:, k]) > math.cos(math.radians(1.0)) * np.linalg.norm(J[3:, k])
+                      and np.linalg.norm(J[:3, k]) > 1e-3]
+    js = (j,) + tuple(int(k) for k in companions)
+    V = np.column_stack([J[:3, k] for k in js])
+    G = np.column_stack([np.cross(J[3:, k], g_t) for k in js])
+    return ImuLoad(V, G, js)
+
+
+def imu_on_grid(rec: Record):
+    """The record's IMU specific force (n, 3) on its sample grid (sample k at start_time + k dt:
+    ``imu_t`` rounded to the nearest sample; without ``imu_t`` ``imu_acc`` must already be n
+    rows), or None when it is missing or any sample has none (a gap: no load channel)."""
+    if rec.imu_acc is None:
+        return None
+    n = np.shape(rec.signals['time'])[0]
+    acc = np.asarray(rec.imu_acc, dtype=float)
+    if acc.ndim != 2 or acc.shape[1] != 3:
+        return None
+    if rec.imu_t is None:
+        out = acc if acc.shape[0] == n else None
+    else:
+        k = np.rint((np.asarray(rec.imu_t, float) - rec.start_time) / rec.dt).astype(int)
+        m = (k >= 0) & (k < n)
+        out = np.full((n, 3), np.nan)
+        out[k[m]] = acc[m]
+    if out is None or not np.all(np.isfinite(out)):
+        return None
+    return out
+
+
+def _imu_transmissibility(imu, f, Hf, Hz, cf, cz):
+    """T = (p . H_u->f) / (p . H_u->z) per bin (p = ImuLoad.projection, z = ImuLoad.operator of
+    the motor position, both (nf, 3)) and its coherence: the smaller of the coherences of the
+    axis that carries most of p . H in each (the combined channel's own coherence would need the
+    whole cross-spectral matrix)."""
+    P = imu.projection(f)
+    nf_, nz_ = P * Hf, P * Hz
+    kf = np.argmax(np.abs(nf_), axis=1)
+    kz = np.argmax(np.abs(nz_), axis=1)
+    i = np.arange(P.shape[0])
+    return nf_.sum(axis=1) / nz_.sum(axis=1), np.minimum(cf[i, kf], cz[i, kz])
 
 
 def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAULT_SETTLE,
-                 frequencies=None, min_gap=20, with_load=True) -> FrfEstimate:
+                 frequencies=None, min_gap=20, imu=None) -> FrfEstimate:
     """The FRF of joint ``j`` from the identification records (module docstring).  Sweep: the
     H1 estimate of each block inside its full-amplitude band; sine by sine: each tone (a run of
     non-zero excitation) analysed by frf.sine_by_sine_frf over its whole periods after
     ``settle`` s, at its frequency (``frequencies`` when they match the tones in number, else
-    read from the excitation).  ``with_load`` (and every record holding the load side's
-    position): also the transmissibility theta_l / theta_m (FrfEstimate.T)."""
+    read from the excitation).  With ``imu`` (:class:`ImuLoad` at the posture, nominal model)
+    and every record holding the IMU on every sample (:func:`imu_on_grid`): also the
+    transmissibility theta_l / theta_m (FrfEstimate.T) from the IMU (module docstring:
+    (p . H_u->f) / (p . H_u->z)).  The records' load_position (the sim's ground truth) is never
+    read."""
     if not records:
         raise ValueError('no identification iteration to estimate from')
     fs, gcl, coh, std, blocks, tr, tcoh = [], [], [], [], [], [], []
     tones = []
-    load = with_load and all(_has_load(r, j) for r in records)
-    for r in records:
+    grids = [imu_on_grid(r) for r in records] if imu is not None else []
+    load = imu is not None and all(g is not None for g in grids)
+    a_imu = grids if load else [None] * len(records)
+    for r, ap in zip(records, a_imu):
         u = np.asarray(r.signals['excitation'])[:, j]
         v = np.asarray(r.signals['motor_velocity'])[:, j]
         dt = r.dt
@@ -577,9 +709,8 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             nper = int(round(1.0 / (resolution * dt)))
             nper = min(nper, u.size // 2)
             y = v if not load else np.column_stack([
-                v, np.asarray(r.signals['motor_position'])[:, j],
-                np.asarray(r.signals['load_position'])[:, j]])
-            F = frf.h1_frf(u, y, dt, nperseg=nper, band=(lo, hi))
+                v, imu.operator(np.asarray(r.signals['motor_position'])[:, j], dt), ap])
+            F = frf.h1_frf(u, y, dt, nperseg=nper, band=(lo, hi))     # v, z (3), f (3)
             blocks.append({'band': (lo, hi), 'n_points': int(F.f.size),
                            'amplitude': float(np.max(np.abs(u)))})
             fs.append(F.f)
@@ -587,15 +718,17 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
                 gcl.append(F.H[:, 0])
                 coh.append(F.coherence[:, 0])
                 std.append(F.std[:, 0])
-                tr.append(F.H[:, 2] / F.H[:, 1])
-                tcoh.append(np.minimum(F.coherence[:, 1], F.coherence[:, 2]))
+                t_, c_ = _imu_transmissibility(imu, F.f, F.H[:, 4:7], F.H[:, 1:4],
+                                               F.coherence[:, 4:7], F.coherence[:, 1:4])
+                tr.append(t_)
+                tcoh.append(c_)
             else:
                 gcl.append(F.H)
                 coh.append(F.coherence)
                 std.append(F.std)
         else:
             for a, b in _runs(u, min_gap):
-                tones.append((r, a, b))
+                tones.append((r, a, b, ap))
     if method == 'sweep':
         # neighbours overlap by their fades: each block keeps the bins below the next one's
         order = np.argsort([b['band'][0] for b in blocks])
@@ -618,7 +751,7 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             raise ValueError('the records hold no excitation tone')
         use_given = frequencies is not None and len(frequencies) == len(tones)
         f_l, g_l, c_l, s_l = [], [], [], []
-        for k, (r, a, b) in enumerate(tones):
+        for k, (r, a, b, ap) in enumerate(tones):
             u = np.asarray(r.signals['excitation'])[a:b, j]
             ft = float(frequencies[k]) if use_given else _tone_frequency(u, r.dt)
             per = 1.0 / (ft * r.dt)                      # samples per period
@@ -633,8 +766,7 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             v = np.asarray(r.signals['motor_velocity'])[:, j]
             u_all = np.asarray(r.signals['excitation'])[:, j]
             y = v if not load else np.column_stack([
-                v, np.asarray(r.signals['motor_position'])[:, j],
-                np.asarray(r.signals['load_position'])[:, j]])
+                v, imu.operator(np.asarray(r.signals['motor_position'])[:, j], r.dt), ap])
             F = frf.sine_by_sine_frf(u_all, y, r.dt, seg)
             H0 = F.H[0] if not load else F.H[0, 0]
             snr = np.atleast_1d(F.snr_db[0])
@@ -643,8 +775,11 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             c_l.append(1.0 - 10 ** (-snr[0] / 10))
             s_l.append(np.atleast_1d(F.std[0])[0])
             if load:
-                tr.append(F.H[0, 2] / F.H[0, 1])
-                tcoh.append(1.0 - 10 ** (-min(snr[1], snr[2]) / 10))
+                c = 1.0 - 10 ** (-np.asarray(snr, float) / 10)
+                t_, c_ = _imu_transmissibility(imu, [ft], F.H[0:1, 4:7], F.H[0:1, 1:4],
+                                               c[None, 4:7], c[None, 1:4])
+                tr.append(t_[0])
+                tcoh.append(c_[0])
             blocks.append({'frequency': ft, 'snr_db': float(snr[0]),
                            'amplitude': float(np.max(np.abs(u)))})
         o = np.argsort(f_l)
@@ -874,10 +1009,11 @@ def imu_step(t, imu, direction, Jl, window, f_range=None):
 
 def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_SETTLE,
              frequencies=None, imu_dir=None, resolution=DEFAULT_RESOLUTION,
-             friction=None) -> Result:
+             friction=None, imu=None) -> Result:
     """Everything from the records of one experiment (live or from a bag): estimate, CL->OL,
     fit (sweep / sine by sine) or the log decrement (step).  ``N`` the gear ratio and ``Jl``
-    the load inertia (step) from the nominal model."""
+    the load inertia (step) from the nominal model; ``imu`` (:class:`ImuLoad`, nominal model at
+    the posture) gives the sweep / sine by sine the load side from the records' IMU."""
     j = JOINT_NAMES.index(spec_joint)
     for i, r in enumerate(records):
         check_record(r, f'iteration {i + 1}')
@@ -887,7 +1023,7 @@ def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_
             raise ValueError(f'the step method expects one iteration, got {len(records)}')
         return step_result(spec_joint, analyse_step(records[0], j, Jl, imu_dir), Jl)
     est = estimate_frf(records, j, method, resolution=resolution, settle=settle,
-                       frequencies=frequencies)
+                       frequencies=frequencies, imu=imu if j in FLEXIBLE else None)
     res.estimate = est
     res.frequencies, res.closed_loop, res.open_loop = est.f, est.G_cl, est.G
     res.coherence = est.coherence

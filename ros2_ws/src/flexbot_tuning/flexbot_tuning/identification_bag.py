@@ -3,7 +3,8 @@
 A recorded identification run holds, per servo iteration, its flexbot_msgs/IterationResult on
 /flexbot/servo/iteration (task, status, start time, the gains that ran) and its
 flexbot_msgs/IterationSignals on /flexbot/servo/iteration_signals (injected torque, encoders,
-ground truth), plus /flexbot/imu per sample.  That is what a real robot's servo and recorder
+ground truth), plus /flexbot/imu per sample (the load side of the sweep / sine by sine and the
+step's second source: identification never reads the ground truth for an estimate).  That is what a real robot's servo and recorder
 write too; nothing here needs the node that ran the experiment.  Read with
 flexbot_control.bag.load.BagReader (the file's own schemas).
 
@@ -63,9 +64,10 @@ def load_records(path, joint=None, method=None, with_imu=None):
     """The identification iterations of ``joint`` in the bag at ``path`` as Records, in order.
 
     ``method``: 'sweep' / 'sine_by_sine' (iterations whose task is identification:<joint>) or
-    'step' (the pid-mode iterations of a recorded step: task 'trajectory', with the IMU over
-    each window when the bag has it).  Default: identification iterations if there are any,
-    else step.  Returns (records, joint, method)."""
+    'step' (the pid-mode iterations of a recorded step: task 'trajectory').  Every record gets
+    the IMU over its window when the bag has it (``with_imu`` None; True: required, False:
+    not read).  Default: identification iterations if there are any, else step.  Returns
+    (records, joint, method)."""
     try:
         with BagReader(path) as bag:
             if RESULTS not in bag.topics:
@@ -113,13 +115,11 @@ def load_records(path, joint=None, method=None, with_imu=None):
                              start_time=stamp_seconds(res.start_time),
                              meta={'iteration': int(res.iteration)})
                 records.append(rec)
-            if method == 'step':
-                want_imu = with_imu is None or with_imu
-                if want_imu and IMU in bag.topics:
-                    for rec in records:
-                        _attach_imu(bag, rec, path)
-                elif with_imu:
-                    raise ValueError(f'{path}: no {IMU} topic in the bag')
+            want_imu = with_imu is None or with_imu
+            if want_imu and IMU in bag.topics:
+                _attach_imu(bag, records, path, required=bool(with_imu) or method == 'step')
+            elif with_imu:
+                raise ValueError(f'{path}: no {IMU} topic in the bag')
     except BagError as exc:
         raise ValueError(str(exc)) from None
     if method == 'step' and joint is None:
@@ -129,21 +129,28 @@ def load_records(path, joint=None, method=None, with_imu=None):
     return records, joint, method
 
 
-def _attach_imu(bag, rec, path):
-    """The IMU samples stamped inside the record's window (same stamps as the encoders)."""
-    n = rec.signals['time'].size
-    t0 = rec.start_time
-    t1 = t0 + (n - 1) * rec.dt
+def _attach_imu(bag, records, path, required=True):
+    """The IMU samples stamped inside each record's window (same stamps as the encoders), the
+    topic read once.  A record missing samples: ValueError when ``required``, else it is left
+    without IMU (the identification then has no load channel and says so)."""
     ts, acc = [], []
     for _, _, m in bag.messages([IMU]):
-        t = stamp_seconds(m.header.stamp)
-        if t0 - 0.5 * rec.dt <= t <= t1 + 0.5 * rec.dt:
-            ts.append(t)
-            a = m.linear_acceleration
-            acc.append((a.x, a.y, a.z))
-    ts = np.asarray(ts)
-    if ts.size < n:
-        raise ValueError(f'{path}: {n - ts.size} of the {n} IMU samples of iteration '
-                         f'{rec.meta.get("iteration")} are missing: a gap in the record')
-    o = np.argsort(ts)
-    rec.imu_t, rec.imu_acc = ts[o], np.asarray(acc)[o]
+        ts.append(stamp_seconds(m.header.stamp))
+        a = m.linear_acceleration
+        acc.append((a.x, a.y, a.z))
+    ts = np.asarray(ts, dtype=float)
+    acc = np.asarray(acc, dtype=float).reshape(-1, 3)
+    o = np.argsort(ts, kind='stable')
+    ts, acc = ts[o], acc[o]
+    for rec in records:
+        n = rec.signals['time'].size
+        t0 = rec.start_time
+        t1 = t0 + (n - 1) * rec.dt
+        lo = int(np.searchsorted(ts, t0 - 0.5 * rec.dt, side='left'))
+        hi = int(np.searchsorted(ts, t1 + 0.5 * rec.dt, side='right'))
+        if hi - lo < n:
+            if required:
+                raise ValueError(f'{path}: {n - (hi - lo)} of the {n} IMU samples of iteration '
+                                 f'{rec.meta.get("iteration")} are missing: a gap in the record')
+            continue
+        rec.imu_t, rec.imu_acc = ts[lo:hi].copy(), acc[lo:hi].copy()

@@ -6,7 +6,9 @@ services: /flexbot/servo/get_gains and set_gains (saved before, restored after),
 (identification with an Excitation per block; pid for the step), set_trajectory (the step),
 run_iteration (return_signals: each block's samples arrive in the response), and the recorder's
 /recorder/start and /recorder/stop (goal.record, and always for the step: the IMU is read back
-from the record, /flexbot/imu being recorded per sample).  The mode it found (from
+from the record, /flexbot/imu being recorded per sample); J1-J3's sweep and sine by sine capture
+/flexbot/imu per sample on each iteration's grid (shaper_node.ImuCapture): the load side of the
+transmissibility (identification.imu_load), never the sim's ground truth.  The mode it found (from
 /flexbot/servo/status) is restored: pid as is; a DOB mode cannot be restored exactly (its C_t
 and Q are not published) and is reported.  The nominal model (flexbot_description) gives N and
 J_l; the simulator's truth is never read here.
@@ -131,9 +133,10 @@ class IdentifierNode(Node):
         self.status = msg
 
     # ------------------------------------------------------------------ services
-    def _call(self, name, request, timeout=None):
+    def _call(self, name, request, timeout=None, while_waiting=None):
         """Call a service and wait (the other executor threads complete the future); None when
-        it is not available or does not answer in time."""
+        it is not available or does not answer in time.  ``while_waiting()`` runs every 50 ms
+        meanwhile (the IMU capture's drain)."""
         client = self.c[name]
         timeout = float(self.get_parameter('service_timeout').value) if timeout is None \
             else timeout
@@ -142,9 +145,13 @@ class IdentifierNode(Node):
         future = client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout):
-            client.remove_pending_request(future)
-            return None
+        end = time.monotonic() + timeout
+        while not done.wait(0.05 if while_waiting else timeout):
+            if while_waiting is not None:
+                while_waiting()
+            if time.monotonic() >= end:
+                client.remove_pending_request(future)
+                return None
         return future.result()
 
     def on_goal(self, goal):
@@ -437,10 +444,19 @@ class IdentifierNode(Node):
             Jl = two_mass_parameters(self.params, j, q, model=self.model).Jl
         band = cfg['two_mass_band'] if j in idf.FLEXIBLE else cfg['inertia_band']
         friction = float(self.params.motor_coulomb[j]) + float(self.params.load_coulomb[j]) / N
+        imu = None
+        if method != 'step' and j in idf.FLEXIBLE:
+            # the load side from the tool IMU (nominal kinematics at the posture the servo
+            # held); never the sim's ground truth
+            q = spec.posture if spec is not None else records[0].signals['load_position_ref'][0]
+            try:
+                imu = idf.imu_load(self.model, q, j)
+            except ValueError as exc:
+                self.get_logger().warn(f'no load side from the IMU: {exc}')
         return idf.identify(records, joint, method, N, Jl=Jl, band=band, friction=friction,
                             settle=spec.settle if spec is not None else idf.DEFAULT_SETTLE,
                             frequencies=spec.frequencies if spec is not None else None,
-                            imu_dir=imu_dir, resolution=cfg['resolution'])
+                            imu_dir=imu_dir, resolution=cfg['resolution'], imu=imu)
 
     def _run_block(self, spec, b, cfg, timing):
         """One servo iteration; returns (Record or None, error message)."""
@@ -475,11 +491,27 @@ class IdentifierNode(Node):
             r = self._call('set_trajectory', SetTrajectory.Request(trajectory=tr))
             if r is None or not r.success:
                 return None, f'set_trajectory refused: {r.message if r else "no answer"}'
+        # J1-J3's sweep / sine by sine: the tool IMU per sample (the load side of the
+        # transmissibility), captured as the ILC step does (shaper_node.ImuCapture)
+        cap = None
+        if b.excitation is not None and spec.j in idf.FLEXIBLE:
+            from flexbot_tuning.shaper_node import ImuCapture
+            cap = ImuCapture(self._imu_node())
         t0 = time.monotonic()
-        r = self._call('run_iteration', RunIteration.Request(return_signals=True,
-                                                             timeout=cfg['timeout']),
-                       timeout=cfg['timeout'] + 30.0)
-        timing['run_s'] += time.monotonic() - t0
+        try:
+            r = self._call('run_iteration', RunIteration.Request(return_signals=True,
+                                                                 timeout=cfg['timeout']),
+                           timeout=cfg['timeout'] + 30.0,
+                           while_waiting=cap.drain if cap is not None else None)
+            timing['run_s'] += time.monotonic() - t0
+            imu = None
+            if r is not None and cap is not None and cap.matched and len(r.signals.time):
+                st = r.result.start_time
+                imu = cap.samples(st.sec * 1_000_000_000 + st.nanosec, len(r.signals.time),
+                                  int(round((float(r.result.sample_time) or self.dt) * 1e9)))
+        finally:
+            if cap is not None:
+                cap.close()
         if r is None:
             return None, 'run_iteration did not answer'
         res = r.result
@@ -494,7 +526,19 @@ class IdentifierNode(Node):
         rec = idf.Record(res.task, res.status, float(res.sample_time) or self.dt,
                          gains_to_arrays(res.gains), sig, start_time=t_start,
                          meta={'message': res.message, 'iteration': int(res.iteration)})
+        if imu is not None:
+            rec.imu_acc = imu                    # on the sample grid (NaN: no sample)
         return rec, ''
+
+    def _imu_node(self):
+        """The IMU capture's own node, never spun (see shaper_node.ImuCapture): the ILC step's
+        port's when it exists, else one made once."""
+        if self.port is not None:
+            return self.port._capture_node()
+        if getattr(self, '_cap_node', None) is None:
+            self._cap_node = rclpy.create_node(f'{self.get_name()}_imu_capture',
+                                               context=self.context)
+        return self._cap_node
 
     def _restore(self, saved, mode_found):
         """Back to the mode and gains found; '' or a note of what could not be restored."""
@@ -533,8 +577,8 @@ class IdentifierNode(Node):
             spec = idf.make_spec(d, self.params, self.dt)
             if method == 'sine_by_sine' and not goal.frequencies:
                 spec.frequencies = None
-            if method == 'step':
-                spec.posture = records[0].signals['load_position_ref'][0].copy()
+            # the posture the servo held (its reference): the step's J_l, the IMU's map
+            spec.posture = records[0].signals['load_position_ref'][0].copy()
         except ValueError as exc:
             return self._fail(handle, result, f'goal refused: {exc}')
         imu_dir = None

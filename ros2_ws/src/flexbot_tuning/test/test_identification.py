@@ -204,16 +204,33 @@ def test_sweep_estimate_recovers_eq_2_7(params):
     assert np.percentile(e, 90) < 0.5
 
 
-def test_sweep_with_the_load_side_fits_both(params):
-    """The record's load position (eq 2.4 through the same loop): the transmissibility is
-    estimated beside u -> dtheta_m and fitted with it; on this linear plant N_e comes out as
-    N and the parameters as the model's."""
+_D = np.array([0.6, 0.0, 0.8])
+IMU = idf.ImuLoad((1.3 * _D)[:, None], (-4.0 * _D)[:, None], (0,))   # r 1.3 m, g_p -4 m/s^2
+
+
+def imu_of(ql, rng):
+    """The tool IMU's specific force of a load-side motion ql (module docstring of
+    identification: d.f = r ql'' + g_p ql), with a constant offset (gravity, bias) and noise on
+    every axis."""
+    a = np.zeros_like(ql)
+    a[1:-1] = (ql[2:] - 2 * ql[1:-1] + ql[:-2]) / DT ** 2
+    acc = np.outer(a, IMU.V[:, 0]) + np.outer(ql, IMU.G[:, 0]) + np.array([0.3, -1.0, 9.8])
+    return acc + 1e-3 * rng.standard_normal(acc.shape)
+
+
+def test_sweep_with_the_imu_fits_both(params):
+    """The load side (eq 2.4 through the same loop) seen by the IMU only: the transmissibility
+    is estimated beside u -> dtheta_m (the IMU's H1 over that of the same operator on the
+    motor position) and fitted with it; on this
+    linear plant N_e comes out as N and the parameters as the model's.  The record's
+    load_position (the sim's ground truth) is garbage here: the estimate never reads it."""
     tm, g, num, den = loop(params)
     Pm = control.c2d(two_mass_tf(tm, 'theta_m/u'), DT, 'zoh')
     Pl = control.c2d(two_mass_tf(tm, 'theta_l/u'), DT, 'zoh')
     S = control.feedback(1, discrete_pid_tf(1.0, 0.05, 0.0, DT) * Pm)       # u_ref -> u
     s = idf.make_spec({'joint': 'joint_1', 'f_start': 2.0, 'f_end': 40.0, 'duration': 90.0},
                       params, DT)
+    rng = np.random.default_rng(0)
     recs = []
     for b in idf.plan_blocks(s, DT):
         ex = b.excitation
@@ -222,23 +239,55 @@ def test_sweep_with_the_load_side_fits_both(params):
         rec = record(u, g, num, den)
         _, ua = control.forced_response(S, T=np.arange(u.size) * DT, U=u)
         _, ql = control.forced_response(Pl, T=np.arange(u.size) * DT, U=ua)
-        rec.signals['load_position'][:, 0] = ql
+        rec.signals['load_position'][:, 0] = np.nan       # not to be read
+        rec.imu_acc = imu_of(ql, rng)
         recs.append(rec)
-    est = idf.estimate_frf(recs, 0, 'sweep')
+    est = idf.estimate_frf(recs, 0, 'sweep', imu=IMU)
     assert est.T is not None and est.T.shape == est.f.shape
     T = np.asarray((two_mass_tf(tm, 'theta_l/u') / two_mass_tf(tm, 'theta_m/u'))(
         2j * np.pi * est.f)).reshape(-1)
     lo = est.f < 6.0
     e = np.abs(idf.db(est.T[lo] / T[lo]))
     assert np.median(e) < 0.03 and e.max() < 0.5         # (a block's edge bins)
-    res = idf.identify(recs, 'joint_1', 'sweep', tm.N)
+    assert np.median(np.abs(idf.deg(est.T[lo] / T[lo]))) < 0.5
+    res = idf.identify(recs, 'joint_1', 'sweep', tm.N, imu=IMU)
     assert res.fit.sources == 'motor+load'
     assert res.parameter('N_e') == pytest.approx(tm.N, rel=0.01)
     assert res.k_j == pytest.approx(tm.kj, rel=0.03)
     assert res.parameter('J_l') == pytest.approx(tm.Jl, rel=0.03)
-    # without the load channel: the motor side's fit alone, N_e = N by construction
-    motor = idf.estimate_frf(recs, 0, 'sweep', with_load=False)
-    assert motor.T is None
+    # without the IMU map, or with an IMU sample missing: the motor side's fit alone (N_e = N
+    # by construction), whatever the ground truth holds
+    for r in recs:
+        r.signals['load_position'][:, 0] = 0.1
+    assert idf.estimate_frf(recs, 0, 'sweep').T is None
+    recs[0].imu_acc = recs[0].imu_acc.copy()
+    recs[0].imu_acc[100] = np.nan
+    assert idf.estimate_frf(recs, 0, 'sweep', imu=IMU).T is None
+    res = idf.identify(recs, 'joint_1', 'sweep', tm.N, imu=IMU)
+    assert res.fit.sources != 'motor+load' and res.parameter('N_e') == tm.N
+
+
+def test_sine_by_sine_with_the_imu(params):
+    """The lock-in of a_p per tone, stamped IMU samples (imu_t on the record's clock, out of
+    order) put on the grid: T within 0.05 dB / 0.3 deg of eq 2.4's below the antiresonance."""
+    tm, g, num, den = loop(params)
+    Pm = control.c2d(two_mass_tf(tm, 'theta_m/u'), DT, 'zoh')
+    Pl = control.c2d(two_mass_tf(tm, 'theta_l/u'), DT, 'zoh')
+    S = control.feedback(1, discrete_pid_tf(1.0, 0.05, 0.0, DT) * Pm)
+    freqs = [2.0, 3.0, 5.0]
+    ex = sine_by_sine(freqs, 1.0, DT, dwell=1.0, settle=1.0)
+    rec = record(ex.u, g, num, den)
+    t = np.arange(ex.u.size) * DT
+    _, ua = control.forced_response(S, T=t, U=ex.u)
+    _, ql = control.forced_response(Pl, T=t, U=ua)
+    rec.start_time = 100.0
+    o = np.random.default_rng(1).permutation(t.size)
+    rec.imu_t, rec.imu_acc = 100.0 + t[o], imu_of(ql, np.random.default_rng(2))[o]
+    est = idf.estimate_frf([rec], 0, 'sine_by_sine', settle=1.0, imu=IMU)
+    T = np.asarray((two_mass_tf(tm, 'theta_l/u') / two_mass_tf(tm, 'theta_m/u'))(
+        2j * np.pi * est.f)).reshape(-1)
+    assert np.max(np.abs(idf.db(est.T / T))) < 0.05
+    assert np.max(np.abs(idf.deg(est.T / T))) < 0.3
 
 
 def test_sine_by_sine_estimate(params):
