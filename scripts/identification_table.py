@@ -103,14 +103,27 @@ class IdentificationStack:
         # be building a wait set from the nodes' entities or the executor's own guard condition
         # (the full reproduce's J2/J3: "cannot use Destroyable because destruction was
         # requested" in that thread when the identifier node was destroyed under it)
+        # Nor does it wait for callbacks still running on the executor's worker threads: wait
+        # for those too, so none runs into a destroyed entity (a Task left with InvalidHandle)
         self._stop.set()
         self.thread.join(timeout=5.0)
+        _wait_for_callbacks(self.exec)
         self.exec.shutdown(timeout_sec=2.0)
         self.ident.destroy_node()
         self.cnode.destroy_node()
         self.sup_exec.shutdown(timeout_sec=2.0)
         self.sup_thread.join(timeout=5.0)
+        _wait_for_callbacks(self.sup_exec)
         self.graph.close()
+
+
+def _wait_for_callbacks(executor, timeout=2.0):
+    """Wait (up to ``timeout`` s) for the callbacks a MultiThreadedExecutor handed to its worker
+    threads (its private ``_futures``; nothing when the attribute is absent)."""
+    end = time.monotonic() + timeout
+    for task in list(getattr(executor, '_futures', ())):
+        while not task.done() and time.monotonic() < end:
+            time.sleep(0.01)
 
 
 def models(j):
