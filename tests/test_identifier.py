@@ -159,6 +159,70 @@ def test_short_sweep_matches_truth_and_bag(idstack, tmp_path):
     np.testing.assert_allclose(r2.frequencies, r.frequencies)
     np.testing.assert_allclose(r2.open_loop_magnitude, r.open_loop_magnitude, atol=1e-9)
     np.testing.assert_allclose(r2.parameter_values, r.parameter_values, rtol=1e-6)
+    # the load side came from the IMU, not the ground truth: the record's transmissibility
+    # from the IMU (as the node computes it) against the ground truth's (read here, in a test)
+    assert 'motor+load' in r.message, r.message
+    check_imu_transmissibility(r.record_path, 0, f_ar)
+
+
+def check_imu_transmissibility(path, j, f_ar, db_tol=(0.1, 0.3), deg_tol=(2.0, 5.0)):
+    """T = theta_l / theta_m from the IMU (identification.estimate_frf with imu_load at the
+    posture the servo held) vs the H1 of the ground truth's theta_l over theta_m, per sweep
+    block, below 0.8 x the antiresonance (the band it is fitted in) where both are coherent:
+    median and 90th percentile of the error within ``db_tol`` and ``deg_tol``."""
+    from flexbot_description.model import build_model
+    from flexbot_description.params import load_robot_params
+    from flexbot_tuning import frf
+    from flexbot_tuning import identification as idf
+    from flexbot_tuning.identification_bag import load_records
+    recs, _, _ = load_records(path, idf.JOINT_NAMES[j], 'sweep')
+    imu = idf.imu_load(build_model(load_robot_params()),
+                       recs[0].signals['load_position_ref'][0], j)
+    est = idf.estimate_frf(recs, j, 'sweep', imu=imu)
+    assert est.T is not None
+    f_gt, T_gt, c_gt = [], [], []
+    for rec in recs:
+        u = rec.signals['excitation'][:, j]
+        lo, hi = idf._excited_band(u, rec.dt)
+        nper = min(int(round(1.0 / (idf.DEFAULT_RESOLUTION * rec.dt))), u.size // 2)
+        F = frf.h1_frf(u, np.column_stack([rec.signals['motor_position'][:, j],
+                                           rec.signals['load_position'][:, j]]), rec.dt,
+                       nperseg=nper, band=(lo, hi))
+        f_gt.append(F.f)
+        T_gt.append(F.H[:, 1] / F.H[:, 0])
+        c_gt.append(F.coherence.min(axis=1))
+    f_gt, T_gt, c_gt = map(np.concatenate, (f_gt, T_gt, c_gt))
+    i = np.abs(f_gt[None, :] - est.f[:, None]).argmin(axis=1)
+    m = (est.f <= 0.8 * f_ar) & (est.T_coherence >= 0.9) & (c_gt[i] >= 0.9)
+    assert np.count_nonzero(m) >= 4, np.count_nonzero(m)
+    ratio = est.T[m] / T_gt[i][m]
+    e_db = np.abs(20 * np.log10(np.abs(ratio)))
+    e_deg = np.abs(np.degrees(np.angle(ratio)))
+    assert np.median(e_db) < db_tol[0] and np.percentile(e_db, 90) < db_tol[1], e_db
+    assert np.median(e_deg) < deg_tol[0] and np.percentile(e_deg, 90) < deg_tol[1], e_deg
+    return e_db, e_deg
+
+
+def test_j2_sweep_load_side_from_the_imu(idstack):
+    """J2 at its folded posture, where the tool0 origin is 0.037 m from J2's axis and 0.74 m
+    from J3's: the IMU's transmissibility (J2 and J3 solved together) against the ground
+    truth's, and k_2 with it within 5 % (motor side alone: -6.4 % on a 60 s sweep).  Tolerances
+    from the 60 s sweep of the README (median 0.2 dB / 4.5 deg, p90 0.7 dB / 9 deg)."""
+    r, _, _ = idstack.send(joint='joint_2', method='sweep', f_start=2.0, f_end=30.0,
+                           duration=30.0, record=True)
+    assert r.success, r.message
+    assert 'motor+load' in r.message, r.message
+    from flexbot_description.linearize import antiresonance_resonance, two_mass_parameters
+    from flexbot_description.params import load_robot_params
+    from flexbot_sim.truth import load_truth_params
+    from flexbot_tuning.identification import default_posture
+    q, _ = default_posture(load_robot_params(), 1)             # the folded posture
+    tm = two_mass_parameters(load_truth_params(), 1, q)
+    f_ar, _ = antiresonance_resonance(tm)
+    v = dict(zip(r.parameter_names, r.parameter_values))
+    e_db, e_deg = check_imu_transmissibility(r.record_path, 1, f_ar, db_tol=(0.4, 1.2),
+                                             deg_tol=(8.0, 15.0))
+    assert v['k_j'] == pytest.approx(tm.kj, rel=0.05), r.message
 
 
 def test_step_log_decrement(idstack):
