@@ -29,7 +29,7 @@ def compose():
     env = os.environ.get('ROS_DOMAIN_ID', '')       # scripts/reproduce gives each job its own
     rclpy.init(context=ctx, domain_id=int(env) if env.isdigit() else random.randint(120, 200))
     nodes, sup = build_stack(ctx, with_recorder=False)
-    loop_exec = make_loop_executor(ctx)
+    loop_exec = make_loop_executor(ctx, per_sample_topics=False)    # direct coupling (issue 15)
     for n in nodes:
         loop_exec.add_node(n)
     threading.Thread(target=spin_until_shutdown, args=(loop_exec, ctx), daemon=True).start()
