@@ -244,9 +244,17 @@ class IdentifierNode(Node):
         if ilc:
             return self._ilc_step(handle, result, goal, spec, cfg, saved, mode_found, rec_path,
                                   t_wall)
+        # J1-J3's sweep / sine by sine: the tool IMU per sample (the load side of the
+        # transmissibility), captured as the ILC step does (shaper_node.ImuCapture), one
+        # subscription for the whole experiment (one per iteration missed the first samples of
+        # the short sine-by-sine iterations while it was being matched)
+        cap = None
+        if spec.method != 'step' and spec.j in idf.FLEXIBLE:
+            from flexbot_tuning.shaper_node import ImuCapture
+            cap = ImuCapture(self._imu_node())
         try:
             for b in blocks:
-                rec, status_msg = self._run_block(spec, b, cfg, timing)
+                rec, status_msg = self._run_block(spec, b, cfg, timing, cap)
                 if rec is None:
                     break
                 records.append(rec)
@@ -263,6 +271,8 @@ class IdentifierNode(Node):
                     cancelled = True
                     break
         finally:
+            if cap is not None:
+                cap.close()
             restore_msg = self._restore(saved, mode_found)
             if rec_path:
                 r = self._call('rec_stop', StopRecording.Request())
@@ -312,6 +322,11 @@ class IdentifierNode(Node):
                           f'{timing["bytes"] / 1e6:.1f} MB converted in '
                           f'{timing["convert_s"]:.2f} s, estimate+fit {t_fit:.2f} s); servo '
                           f'restored{restore_msg}')
+        if spec.method != 'step' and spec.j in idf.FLEXIBLE:
+            gaps = sum(idf.imu_on_grid(r) is None for r in records)
+            if gaps:
+                result.message += (f'; the IMU missed samples in {gaps} of {len(records)} '
+                                   'iterations: no load side, the motor side\'s fit alone')
         capped = [b for b in blocks if b.excitation is not None and
                   b.excitation['type'] == 'sine_by_sine' and
                   b.excitation['amplitude'] < spec.amplitude]
@@ -334,6 +349,8 @@ class IdentifierNode(Node):
             self.port = ServicePort(self, self.group, self.dt,
                                     float(self.get_parameter('service_timeout').value) +
                                     cfg['timeout'])
+            if getattr(self, '_cap_node', None) is not None:
+                self.port._cap_node = self._cap_node       # one capture node, one name
 
         def feedback(fb):
             handle.publish_feedback(Identify.Feedback(
@@ -458,8 +475,9 @@ class IdentifierNode(Node):
                             frequencies=spec.frequencies if spec is not None else None,
                             imu_dir=imu_dir, resolution=cfg['resolution'], imu=imu)
 
-    def _run_block(self, spec, b, cfg, timing):
-        """One servo iteration; returns (Record or None, error message)."""
+    def _run_block(self, spec, b, cfg, timing, cap=None):
+        """One servo iteration; returns (Record or None, error message).  ``cap``: the IMU
+        capture (its samples of the iteration go into the Record's imu_acc)."""
         if b.excitation is not None:
             ex = b.excitation
             msg = Excitation(type=ex['type'], joint=ex['joint'], amplitude=float(ex['amplitude']),
@@ -491,27 +509,19 @@ class IdentifierNode(Node):
             r = self._call('set_trajectory', SetTrajectory.Request(trajectory=tr))
             if r is None or not r.success:
                 return None, f'set_trajectory refused: {r.message if r else "no answer"}'
-        # J1-J3's sweep / sine by sine: the tool IMU per sample (the load side of the
-        # transmissibility), captured as the ILC step does (shaper_node.ImuCapture)
-        cap = None
-        if b.excitation is not None and spec.j in idf.FLEXIBLE:
-            from flexbot_tuning.shaper_node import ImuCapture
-            cap = ImuCapture(self._imu_node())
         t0 = time.monotonic()
-        try:
-            r = self._call('run_iteration', RunIteration.Request(return_signals=True,
-                                                                 timeout=cfg['timeout']),
-                           timeout=cfg['timeout'] + 30.0,
-                           while_waiting=cap.drain if cap is not None else None)
-            timing['run_s'] += time.monotonic() - t0
-            imu = None
-            if r is not None and cap is not None and cap.matched and len(r.signals.time):
-                st = r.result.start_time
-                imu = cap.samples(st.sec * 1_000_000_000 + st.nanosec, len(r.signals.time),
-                                  int(round((float(r.result.sample_time) or self.dt) * 1e9)))
-        finally:
-            if cap is not None:
-                cap.close()
+        if cap is not None:
+            cap.drain()
+        r = self._call('run_iteration', RunIteration.Request(return_signals=True,
+                                                             timeout=cfg['timeout']),
+                       timeout=cfg['timeout'] + 30.0,
+                       while_waiting=cap.drain if cap is not None else None)
+        timing['run_s'] += time.monotonic() - t0
+        imu = None
+        if r is not None and cap is not None and cap.matched and len(r.signals.time):
+            st = r.result.start_time
+            imu = cap.samples(st.sec * 1_000_000_000 + st.nanosec, len(r.signals.time),
+                              int(round((float(r.result.sample_time) or self.dt) * 1e9)))
         if r is None:
             return None, 'run_iteration did not answer'
         res = r.result
