@@ -17,4 +17,6 @@ float64[] torque
 float64[] feedforward
 float64[] excitation
 # Tool0 linear acceleration from the IMU, gravity removed, base frame [m/s^2], samples x 3.
+# Reserved: the servo does not subscribe to the IMU and leaves it empty; the identifier and the
+# shaper capture /flexbot/imu per sample themselves (flexbot_tuning ImuCapture).
 float64[] tool_acceleration

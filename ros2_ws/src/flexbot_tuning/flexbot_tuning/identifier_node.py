@@ -273,11 +273,7 @@ class IdentifierNode(Node):
         finally:
             if cap is not None:
                 cap.close()
-            restore_msg = self._restore(saved, mode_found)
-            if rec_path:
-                r = self._call('rec_stop', StopRecording.Request())
-                if r is None or not r.success:
-                    restore_msg += '; recorder/stop failed'
+            restore_msg = self._restore(saved, mode_found, rec_path)
         result.record_path = rec_path if goal.record else ''
         wall = time.monotonic() - t_wall
         if cancelled:
@@ -375,11 +371,7 @@ class IdentifierNode(Node):
         except shaping.ShapingError as exc:
             err = str(exc)
         finally:
-            restore_msg = self._restore(saved, mode_found)
-            if rec_path:
-                r = self._call('rec_stop', StopRecording.Request())
-                if r is None or not r.success:
-                    restore_msg += '; recorder/stop failed'
+            restore_msg = self._restore(saved, mode_found, rec_path)
         result.record_path = rec_path if goal.record else ''
         if cancelled:
             result.message = f'cancelled after the current ILC iteration; servo restored' \
@@ -550,8 +542,9 @@ class IdentifierNode(Node):
                                                context=self.context)
         return self._cap_node
 
-    def _restore(self, saved, mode_found):
-        """Back to the mode and gains found; '' or a note of what could not be restored."""
+    def _restore(self, saved, mode_found, rec_path=''):
+        """Back to the mode and gains found, and the experiment's record stopped when one was
+        started (``rec_path``); '' or a note of what could not be restored."""
         note = ''
         r = self._call('set_mode', SetMode.Request(mode='pid'))
         if r is None or not r.success:
@@ -563,6 +556,10 @@ class IdentifierNode(Node):
         r = self._call('set_gains', SetGains.Request(gains=gains))
         if r is None or not r.success:
             note += f'; set_gains failed ({r.message if r else "no answer"})'
+        if rec_path:
+            r = self._call('rec_stop', StopRecording.Request())
+            if r is None or not r.success:
+                note += '; recorder/stop failed'
         return note
 
     def _offline(self, handle, result, goal, cfg):
