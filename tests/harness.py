@@ -57,24 +57,32 @@ def wait_for(predicate, timeout, what='condition', period=0.01):
 
 
 class InProcessGraph:
-    """An rclpy context on one domain with an EventsExecutor spinning in a background thread."""
+    """An rclpy context on one domain with a SingleThreadedExecutor spinning in a background
+    thread.  Not the EventsExecutor: it dispatched service requests and responses late or never
+    (issue 15: a sim/reset request in the reader for seconds; in CI, test clients whose answers
+    never came and a SimStatus subscription that went silent), the waitset executor looks at
+    every reader each time it waits."""
 
-    def __init__(self, domain_id):
+    def __init__(self, domain_id, events=False):
+        """events=True: the EventsExecutor after all, for a graph that spins per-sample topics
+        at 2 kHz (tests/test_stack.py's loop nodes and its subscription to every command)."""
         import rclpy
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.experimental import EventsExecutor
         self._rclpy = rclpy
         self.domain_id = domain_id
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.executor = EventsExecutor(context=self.context)
+        self.executor = (EventsExecutor if events else SingleThreadedExecutor)(
+            context=self.context)
         self.nodes = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, name='test-executor', daemon=True)
         self._thread.start()
 
     def _spin(self):
-        # spin_once in a loop rather than spin(): the EventsExecutor's add_node() from another
-        # thread blocks until the running spin returns, so keep each spin short.
+        # spin_once in a loop rather than spin(): nodes are added from the test thread while it
+        # spins, so keep each spin short.
         while not self._stop.is_set() and self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.02)

@@ -23,7 +23,7 @@ class Stack:
     def __init__(self, coupling):
         from flexbot_control.servo_node import spin_supervisor
         from flexbot_control.stack import build_stack
-        self.graph = InProcessGraph(allocate_domain_id())
+        self.graph = InProcessGraph(allocate_domain_id(), events=True)   # per-sample topics
         self.sup_exec = None
         try:
             nodes, self.sup = build_stack(self.graph.context, with_recorder=False,
