@@ -164,8 +164,9 @@ def test_a_sigkilled_demo_takes_its_stack_along_and_a_foreign_stack_keeps_its_do
             domain, ()), 60.0, what="the demo's stack on the graph", period=0.2)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
-        left = _gone_within(stack, 10.0)
-        assert not left, f'stack {left} outlived the SIGKILLed demo: {_cmdline(left[0])}'
+        left = _gone_within(stack, 12.0)         # its shutdown, then 3 s for stuck callbacks
+        assert not left, (f'stack {left} outlived the SIGKILLed demo: {_cmdline(left[0])}\n'
+                          + _text(tmp_path / 'out' / 'stack.log')[-3000:])
         from mcap.reader import make_reader              # SIGTERM let it finish the record
         with open(tmp_path / 'out' / 'demo.mcap', 'rb') as f:
             assert make_reader(f).get_summary() is not None

@@ -236,3 +236,35 @@ def test_ctrl_c_on_the_recording_stack_finishes_the_file_quietly(processes, grap
     for topic in ('/flexbot/imu', '/flexbot/load/joint_states', '/flexbot/load/tool_pose',
                   '/clock', '/flexbot/motor/command'):
         assert abs(counts[topic] - n) <= 2, counts
+
+
+@pytest.mark.parametrize('cut_at', ['[servo]: servo loop ready', '[recorder]: recording to',
+                                    'stack ready'])
+def test_sigterm_while_the_stack_starts_ends_it_with_a_finished_record(processes, tmp_path,
+                                                                       cut_at):
+    """A demo SIGKILLed as its stack starts sends the stack SIGTERM (the parent-death signal)
+    while its nodes are still being built: the start is cut off, the nodes made are destroyed
+    (the record finished) and the process ends at once with 0, no traceback (a tuning node
+    built on the shut-down context raised and left the process to a hang in CI)."""
+    import signal
+
+    from mcap.reader import make_reader
+    out = tmp_path / 'cut.mcap'
+    proc = processes.start(['ros2', 'run', 'flexbot_control', 'stack', '--record', str(out),
+                            '--with-tuning'])
+    wait_for(lambda: cut_at in processes.output(proc) or proc.poll() is not None, 90.0,
+             what=f'the stack log saying {cut_at!r}', period=0.005)
+    proc.send_signal(signal.SIGTERM)
+    t0 = time.monotonic()
+    wait_for(lambda: proc.poll() is not None, 20.0, what='the stack to end after SIGTERM')
+    took = time.monotonic() - t0
+    text = processes.output(proc)
+    assert proc.returncode == 0, text[-3000:]
+    assert 'Traceback' not in text, text[-3000:]
+    # its callback threads get 3 s (flexbot_runtime.orphans.end_despite_stuck_callbacks)
+    assert took < 8.0, f'{took:.1f} s after SIGTERM: ' + text[-3000:]
+    if '[recorder]: recording to' in text:       # the recorder was built: its file is whole
+        with open(out, 'rb') as f:
+            assert make_reader(f).get_summary() is not None, text[-3000:]
+    else:
+        assert not out.exists(), text[-3000:]

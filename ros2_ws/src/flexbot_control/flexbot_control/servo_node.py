@@ -738,12 +738,20 @@ def main(args=None):
     try:
         loop = ServoLoop()
         supervisor = ServoSupervisor(loop)
-    except ValueError as exc:                   # a bad parameter: say which, exit 2
-        rclpy.logging.get_logger('servo').fatal(f'cannot start: {exc}')
+    except Exception as exc:  # noqa: BLE001 - sorted below
+        # SIGTERM or Ctrl-C while starting shuts the context down: exit 0, as stack does;
+        # a bad parameter: say which, exit 2
+        stopped = not rclpy.ok()
+        if stopped:
+            rclpy.logging.get_logger('servo').info('shut down while starting: exiting')
+        elif isinstance(exc, ValueError):
+            rclpy.logging.get_logger('servo').fatal(f'cannot start: {exc}')
         if loop is not None:
             loop.destroy_node()
         rclpy.try_shutdown()
-        return 2
+        if stopped or isinstance(exc, ValueError):
+            return 0 if stopped else 2
+        raise
     return spin_loop_process([loop], supervisor)
 
 

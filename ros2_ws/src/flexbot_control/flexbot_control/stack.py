@@ -37,10 +37,12 @@ TUNING_COMPONENTS = ('flexbot_tuning::TunerNode', 'flexbot_tuning::IdentifierNod
 COUPLINGS = ('direct', 'topics')
 
 
-def build_stack(context=None, with_recorder=True, record=None, coupling='direct'):
+def build_stack(context=None, with_recorder=True, record=None, coupling='direct', built=None):
     """Create the composed nodes in `context`; returns (loop_nodes, supervisor). The recorder
     (with_recorder) starts writing at once when `record` names a file or directory; otherwise
-    it waits for recorder/start.
+    it waits for recorder/start. ``built``, a list, gets each node the moment it exists, so a
+    caller whose construction is cut off (SIGTERM shuts the context down while a later node is
+    built) can still destroy the ones made, the recorder finishing its record.
 
     coupling: 'direct' (default) hands each sample from the sim to the servo loop in process,
     as ros2_control's controller manager calls its hardware interface's read and write
@@ -49,11 +51,15 @@ def build_stack(context=None, with_recorder=True, record=None, coupling='direct'
     separate processes do, an in-process DDS round trip per sample."""
     if coupling not in COUPLINGS:
         raise ValueError(f'coupling must be one of {COUPLINGS}, not {coupling!r}')
+    built = [] if built is None else built
     sim = load_component(SIM_COMPONENT)(context=context)
+    built.append(sim)
     loop = ServoLoop(context=context, subscribe_samples=coupling == 'topics')
+    built.append(loop)
     if coupling == 'direct':
         sim.attach_controller(loop)
     supervisor = ServoSupervisor(loop, context=context)
+    built.append(supervisor)
     nodes = [sim, loop]
     if with_recorder:
         try:
@@ -66,6 +72,7 @@ def build_stack(context=None, with_recorder=True, record=None, coupling='direct'
             if record:
                 overrides.append(Parameter('output', value=str(record)))
             recorder = Recorder(context=context, parameter_overrides=overrides)
+            built.append(recorder)
             nodes.append(recorder)
             if coupling == 'direct':
                 tap_per_sample_topics(recorder, (sim, loop))
@@ -114,23 +121,35 @@ def main(args=None):
     # Ctrl-C shuts down without a KeyboardInterrupt inside a sample (or a record write)
     sigint_without_keyboard_interrupt()
     rclpy.init(args=args)
+    built = []
     try:
         nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,
-                                        record=opts.record, coupling=opts.coupling)
-        side = [load_component(name)() for name in TUNING_COMPONENTS] \
-            if opts.with_tuning else []
+                                        record=opts.record, coupling=opts.coupling, built=built)
+        side = []
+        for name in (TUNING_COMPONENTS if opts.with_tuning else ()):
+            side.append(load_component(name)())
+            built.append(side[-1])
     except ComponentNotFound as exc:            # a component not installed: say so, exit 2
         hint = ('The stack composes the simulator with the servo; without it run the servo '
                 'alone: ros2 run flexbot_control servo' if SIM_COMPONENT in str(exc) else
                 '--with-tuning composes the flexbot_tuning nodes: build flexbot_tuning or run '
                 'the stack without --with-tuning')
         rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}. {hint}')
-        rclpy.try_shutdown()
-        return 2
-    except ValueError as exc:                   # a bad parameter: say which, exit 2
-        rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
-        rclpy.try_shutdown()
-        return 2
+        return _abandon_start(built, 2)
+    except Exception as exc:  # noqa: BLE001 - sorted below
+        if not rclpy.ok():
+            # SIGTERM or Ctrl-C while the nodes were being built (a demo killed as its stack
+            # starts: the parent-death signal of flexbot_runtime.orphans): the context is shut
+            # down and the next node cannot be created. Not an error; the nodes made so far
+            # are destroyed (the recorder finishes its record) and the process ends.
+            rclpy.logging.get_logger('stack').info(
+                f'shut down while starting ({len(built)} of the nodes built): exiting')
+            return _abandon_start(built, 0)
+        if isinstance(exc, ValueError):         # a bad parameter: say which, exit 2
+            rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
+            return _abandon_start(built, 2)
+        _abandon_start(built, 1, exit_now=False)
+        raise
     direct = opts.coupling == 'direct'
     code = spin_loop_process(
         nodes, supervisor,
@@ -141,6 +160,22 @@ def main(args=None):
         side_nodes=side, per_sample_topics=not direct)
     # nodes destroyed, record finished: a callback still waiting (a run_iteration or a goal
     # cut off by SIGTERM) must not keep the process, an orphan, alive for its timeout
+    from flexbot_runtime.orphans import end_despite_stuck_callbacks
+    return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('stack'))
+
+
+def _abandon_start(built, code, exit_now=True):
+    """Destroy the nodes a cut-off start made (newest first; the recorder finishes its
+    record), shut rclpy down, and return ``code`` unless a thread of theirs hangs
+    (flexbot_runtime.orphans.end_despite_stuck_callbacks then exits with it)."""
+    for node in reversed(built):
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 - shutting down
+            pass
+    rclpy.try_shutdown()
+    if not exit_now:
+        return code
     from flexbot_runtime.orphans import end_despite_stuck_callbacks
     return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('stack'))
 

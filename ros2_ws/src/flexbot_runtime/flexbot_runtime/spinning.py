@@ -35,6 +35,7 @@ def spin_until_shutdown(executor, context=None, slice_sec=0.5):
     Half-second slices of spin_until_future_complete on a future that never completes
     dispatch events without returning to Python between them (83k vs 53k in-process round
     trips/s for spin_once slices) and still notice the shutdown within a slice."""
+    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException
     context = context or rclpy.get_default_context()
     never = Future()
@@ -43,6 +44,11 @@ def spin_until_shutdown(executor, context=None, slice_sec=0.5):
             executor.spin_until_future_complete(never, timeout_sec=slice_sec)
     except ExternalShutdownException:
         pass                                   # the shutdown this waits for
+    except RCLError:
+        # a wait set cannot be made on a context shut down between the ok() check and the
+        # wait (SIGTERM as a stack starts): the shutdown this waits for, too; else re-raise
+        if context.ok():
+            raise
 
 
 def make_loop_executor(context=None, per_sample_topics=True):
