@@ -315,17 +315,18 @@ def main():
         rs = [(s, r) for m, jj, s, r, w in rows if m == 'step' and jj == jn and r.success]
         if not rs:
             continue
-        kj = [r.k_j for _, r in rs]
-        dj = [r.d_j for _, r in rs]
-
         def par(r, n):
             return r.parameter_values[r.parameter_names.index(n)] if n in r.parameter_names \
                 else np.nan
+        # the node's k_j, d_j are the IMU's (step_load_source imu); the load position's (the
+        # sim's ground truth) are reported beside them and judge them here
+        kj = [par(r, 'k_j_load_position') for _, r in rs]
+        dj = [par(r, 'd_j_load_position') for _, r in rs]
         ki = [par(r, 'k_j_imu') for _, r in rs]
         di = [par(r, 'd_j_imu') for _, r in rs]
-        dl = [par(r, 'd_j_less_D_l') for _, r in rs]
+        dl = [par(r, 'd_j_load_position_less_D_l') for _, r in rs]
         dli = [par(r, 'd_j_imu_less_D_l') for _, r in rs]
-        fc = [par(r, 'F_c') for _, r in rs]
+        fc = [par(r, 'F_c_load_position') for _, r in rs]
         from flexbot_sim.truth import load_truth_params
         fct = float(load_truth_params().load_coulomb[jn - 1])
         print(f'| J{jn} | {" ".join(str(s) for s, _ in rs)} | {np.mean(kj):.4g} / '

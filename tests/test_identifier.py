@@ -235,13 +235,15 @@ def test_step_log_decrement(idstack):
     tm, _ = truth_two_mass(0)
     assert r.k_j == pytest.approx(tm.kj, rel=0.5)
     assert math.isfinite(r.d_j) and r.d_j > 0
-    assert 'k_j_imu' in r.parameter_names, r.message
+    assert 'k_j_imu' in r.parameter_names and 'k_j_load_position' in r.parameter_names, \
+        r.message
+    assert r.k_j == r.parameter_values[r.parameter_names.index('k_j_imu')], r.message
 
 
 def test_step_with_ilc(idstack):
     """The step with ILC (the action's default, sec 5.4; the shaper's routine): feedback per
-    ILC iteration, k_1 from the ground truth and from the IMU within 5 % of the truth (measured
-    +1.1 / +1.3 %), d_1 within 40 % (measured +26 % with the Coulomb envelope: the load side's
+    ILC iteration, k_1 from the IMU (the result's) and from the ground truth within 5 % of the
+    truth (measured +1.3 / +1.1 %), d_1 within 40 % (measured +26 % with the Coulomb envelope: the load side's
     viscous friction and the servo's share of the decay remain in it; the target of 25 % is
     missed, see the README), gains restored."""
     before = idstack.gains()
@@ -250,8 +252,10 @@ def test_step_with_ilc(idstack):
     assert 'with ILC' in r.message and len(fb) >= 2
     tm, _ = truth_two_mass(0)
     v = dict(zip(r.parameter_names, r.parameter_values))
+    # k_j, d_j are the IMU's (step_load_source imu); the load position's (ground truth) beside
+    assert 'from the tool IMU' in r.message and r.k_j == v['k_j_imu'], r.message
     assert r.k_j == pytest.approx(tm.kj, rel=0.05), r.message
-    assert v['k_j_imu'] == pytest.approx(tm.kj, rel=0.05), r.message
+    assert v['k_j_load_position'] == pytest.approx(tm.kj, rel=0.05), r.message
     assert r.d_j == pytest.approx(tm.dj, rel=0.4), r.message
     assert idstack.gains() == before
 

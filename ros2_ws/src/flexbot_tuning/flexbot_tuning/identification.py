@@ -145,7 +145,7 @@ from flexbot_tuning import closed_loop, fitting, frf, step_id
 __all__ = ['JOINT_NAMES', 'METHODS', 'DEFAULT_AMPLITUDE', 'STEP_AMPLITUDE', 'Spec', 'Block',
            'Record', 'FrfEstimate', 'Result', 'make_spec', 'plan_blocks', 'default_frequencies',
            'estimate_frf', 'fit_response', 'analyse_step', 'identify', 'step_points',
-           'step_result', 'imu_step',
+           'step_result', 'imu_step', 'STEP_SOURCES',
            'imu_direction', 'imu_load', 'ImuLoad', 'imu_on_grid', 'check_record', 'default_posture', 'tone_excursion',
            'tone_amplitude', 'DECOUPLED_Q3']
 
@@ -913,9 +913,10 @@ def imu_direction(model, q, j, frame='tool0'):
 
 def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
     """Eqs 5.1-5.6 on the free decay of the step's hold (from the end of the rise to the start
-    of the return, read from the load-side reference): the ground truth, and the IMU when the
-    record has it (projected on ``direction``).  Returns {'position': StepIdResult,
-    'imu': StepIdResult or None, 'window': (t0, t1), 'imu_error': str}."""
+    of the return, read from the load-side reference): the load position when the record has
+    it for every sample (in the sim its ground truth), and the IMU when the record has it
+    (projected on ``direction``).  Returns {'position': StepIdResult or None, 'imu':
+    StepIdResult or None, 'window': (t0, t1), 'imu_error': str, 'position_error': str}."""
     s = rec.signals
     t = np.asarray(s['time'], dtype=float)
     qref = np.asarray(s['load_position_ref'])[:, j]
@@ -929,12 +930,17 @@ def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
         raise ValueError('the record holds no hold between the step and its return')
     t0 = t[idx[breaks[0]]] + rec.dt
     t1 = t[idx[breaks[0] + 1]] - rec.dt
-    q = np.asarray(s['load_position'])[:, j]
-    if not np.all(np.isfinite(q)):
-        raise ValueError('the record has no load-side ground truth for every sample')
-    out = {'window': (float(t0), float(t1)), 'imu': None, 'imu_error': '', 'record': rec}
-    out['position'] = step_id.identify_from_step(t, q, Jl, 'position', STEP_METHOD,
-                                                 t_start=t0, t_end=t1)
+    out = {'window': (float(t0), float(t1)), 'imu': None, 'imu_error': '', 'record': rec,
+           'position': None, 'position_error': ''}
+    q = np.asarray(s['load_position'])[:, j] if 'load_position' in s else None
+    if q is None or not np.all(np.isfinite(q)):
+        out['position_error'] = 'the record has no load-side position for every sample'
+    else:
+        try:
+            out['position'] = step_id.identify_from_step(t, q, Jl, 'position', STEP_METHOD,
+                                                         t_start=t0, t_end=t1)
+        except ValueError as exc:
+            out['position_error'] = str(exc)
     if rec.imu_t is not None and direction is not None:
         try:
             ti = np.asarray(rec.imu_t, float) - rec.start_time
@@ -947,49 +953,71 @@ def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
     return out
 
 
-def step_result(joint, st, Jl, note='', load_damping=None) -> Result:
-    """The Result of a step analysis ``st`` ({'position': StepIdResult, 'imu': StepIdResult or
-    None, 'imu_error': str, ...}, from :func:`analyse_step` or the identifier's ILC step):
-    k_j, d_j, zeta, omega_d from the ground truth, the IMU's beside them.  With
-    ``load_damping`` (D_l of the nominal model, eq 2.9) also d_j - D_l ('d_j_less_D_l'): with the
-    motor held the decay rate is (d_j + D_l) / (2 J_l), and eq 5.6 reads it all as d_j."""
-    p = st['position']
+STEP_SOURCES = ('imu', 'load_position')
+
+
+def step_result(joint, st, Jl, note='', load_damping=None, source='imu') -> Result:
+    """The Result of a step analysis ``st`` ({'position': StepIdResult or None, 'imu':
+    StepIdResult or None, 'imu_error': str, ...}, from :func:`analyse_step` or the identifier's
+    ILC step): k_j, d_j, zeta, omega_d from ``source`` (STEP_SOURCES: 'imu', the tool IMU as
+    sec 5.4 measured the robot, the default; 'load_position', a load-side position, in the
+    simulator its ground truth, so only a sim study that says so picks it: DESIGN.md sec 7),
+    and each source's own beside them (k_j_imu, ..., k_j_load_position, ...: in a sim run the
+    ground truth's judges the IMU's).  With ``load_damping`` (D_l of the nominal model, eq 2.9)
+    also d_j - D_l: with the motor held the decay rate is (d_j + D_l) / (2 J_l), and eq 5.6
+    reads it all as d_j.  ValueError when ``source`` has no analysis (saying why)."""
+    if source not in STEP_SOURCES:
+        raise ValueError(f'step source must be one of {list(STEP_SOURCES)}, got {source!r}')
+    im, p = st.get('imu'), st.get('position')
+    prim = im if source == 'imu' else p
+    if prim is None:
+        why = ((st.get('imu_error') or 'no IMU in the record') if source == 'imu' else
+               (st.get('position_error') or 'no load-side position in the record'))
+        raise ValueError(f'{joint} step: no estimate from the '
+                         f'{"tool IMU" if source == "imu" else "load position"}: {why}')
     res = Result(joint, 'step')
     res.step = st
-    res.k_j, res.d_j, res.zeta, res.omega_d = p.kj, p.dj, p.zeta, p.omega_d
+    res.k_j, res.d_j, res.zeta, res.omega_d = prim.kj, prim.dj, prim.zeta, prim.omega_d
     res.model_name = 'log_decrement'
     names = ['k_j', 'd_j', 'zeta', 'omega_d', 'J_l']
-    vals = [p.kj, p.dj, p.zeta, p.omega_d, Jl]
+    vals = [prim.kj, prim.dj, prim.zeta, prim.omega_d, Jl]
     units = ['N*m/rad', 'N*m*s/rad', '1', 'rad/s', 'kg*m^2']
-    im = st.get('imu')
-    if im is not None:
-        names += ['k_j_imu', 'd_j_imu', 'zeta_imu', 'omega_d_imu']
-        vals += [im.kj, im.dj, im.zeta, im.omega_d]
-        units += ['N*m/rad', 'N*m*s/rad', '1', 'rad/s']
-    if np.isfinite(p.coulomb):
-        names.append('F_c')
+    for tag, r in (('imu', im), ('load_position', p)):
+        if r is not None:
+            names += [f'k_j_{tag}', f'd_j_{tag}', f'zeta_{tag}', f'omega_d_{tag}']
+            vals += [r.kj, r.dj, r.zeta, r.omega_d]
+            units += ['N*m/rad', 'N*m*s/rad', '1', 'rad/s']
+    if p is not None and np.isfinite(p.coulomb):
+        names.append('F_c_load_position')       # the Coulomb envelope: a position fit only
         vals.append(p.coulomb)
         units.append('N*m')
     if load_damping is not None:
         names.append('d_j_less_D_l')
-        vals.append(p.dj - float(load_damping))
+        vals.append(prim.dj - float(load_damping))
         units.append('N*m*s/rad')
-        if im is not None:
-            names.append('d_j_imu_less_D_l')
-            vals.append(im.dj - float(load_damping))
-            units.append('N*m*s/rad')
+        for tag, r in (('imu', im), ('load_position', p)):
+            if r is not None:
+                names.append(f'd_j_{tag}_less_D_l')
+                vals.append(r.dj - float(load_damping))
+                units.append('N*m*s/rad')
     res.parameter_names, res.parameter_values, res.parameter_units = names, vals, units
-    res.fit_residual = p.rms_residual
-    res.resonance = [p.omega_n / (2 * np.pi)]
-    res.message = (f'{joint} step{note}: k_j {p.kj:.4g} N m/rad, d_j {p.dj:.4g} N m s/rad '
-                   f'(zeta {p.zeta:.4f}, f_d {p.f_d:.3f} Hz) from the load position' +
-                   (f'; IMU: k_j {im.kj:.4g}, d_j {im.dj:.4g} (zeta {im.zeta:.4f}, f_d '
-                    f'{im.f_d:.3f} Hz)' if im is not None else
-                    (f'; IMU: {st["imu_error"]}' if st.get('imu_error') else '')))
+    res.fit_residual = prim.rms_residual
+    res.resonance = [prim.omega_n / (2 * np.pi)]
+    other = p if source == 'imu' else im
+    other_text = ''
+    if other is not None:
+        other_text = (f'; {"load position (in the sim its ground truth)" if source == "imu" else "IMU"}'
+                      f': k_j {other.kj:.4g}, d_j {other.dj:.4g} (zeta {other.zeta:.4f}, f_d '
+                      f'{other.f_d:.3f} Hz)')
+    elif source == 'load_position' and st.get('imu_error'):
+        other_text = f'; IMU: {st["imu_error"]}'
+    res.message = (f'{joint} step{note}: k_j {prim.kj:.4g} N m/rad, d_j {prim.dj:.4g} N m s/rad '
+                   f'(zeta {prim.zeta:.4f}, f_d {prim.f_d:.3f} Hz) from the '
+                   f'{"tool IMU" if source == "imu" else "load position"}' + other_text)
     return res
 
 
-def imu_step(t, imu, direction, Jl, window, f_range=None):
+def imu_step(t, imu, direction, Jl, window, f_range=None, method=STEP_METHOD):
     """Eqs 5.1-5.6 on the IMU of a step (sec 5.4): the tool's specific force (T, 3) [m/s^2]
     (NaN rows: no sample) projected on ``direction`` (:func:`imu_direction`), the damped
     sinusoid fitted to it in ``window`` (t0, t1) [s] (the acceleration's offset, e.g. gravity's
@@ -1002,18 +1030,19 @@ def imu_step(t, imu, direction, Jl, window, f_range=None):
     if np.count_nonzero(ok) < 16:
         raise ValueError('no IMU samples in the step')
     a = imu @ np.asarray(direction, dtype=float)
-    return step_id.identify_from_step(t[ok], a[ok], Jl, 'acceleration', STEP_METHOD,
+    return step_id.identify_from_step(t[ok], a[ok], Jl, 'acceleration', method,
                                       t_start=window[0], t_end=window[1],
                                       f_range=f_range), a
 
 
 def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_SETTLE,
              frequencies=None, imu_dir=None, resolution=DEFAULT_RESOLUTION,
-             friction=None, imu=None) -> Result:
+             friction=None, imu=None, step_source='imu') -> Result:
     """Everything from the records of one experiment (live or from a bag): estimate, CL->OL,
     fit (sweep / sine by sine) or the log decrement (step).  ``N`` the gear ratio and ``Jl``
     the load inertia (step) from the nominal model; ``imu`` (:class:`ImuLoad`, nominal model at
-    the posture) gives the sweep / sine by sine the load side from the records' IMU."""
+    the posture) gives the sweep / sine by sine the load side from the records' IMU;
+    ``step_source`` (STEP_SOURCES) the step's (:func:`step_result`)."""
     j = JOINT_NAMES.index(spec_joint)
     for i, r in enumerate(records):
         check_record(r, f'iteration {i + 1}')
@@ -1021,7 +1050,8 @@ def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_
     if method == 'step':
         if len(records) != 1:
             raise ValueError(f'the step method expects one iteration, got {len(records)}')
-        return step_result(spec_joint, analyse_step(records[0], j, Jl, imu_dir), Jl)
+        return step_result(spec_joint, analyse_step(records[0], j, Jl, imu_dir), Jl,
+                           source=step_source)
     est = estimate_frf(records, j, method, resolution=resolution, settle=settle,
                        frequencies=frequencies, imu=imu if j in FLEXIBLE else None)
     res.estimate = est
@@ -1035,7 +1065,8 @@ def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_
         res.k_j, res.d_j = fit.kj, fit.dj
         v = dict(zip(res.parameter_names, res.parameter_values))
         res.message = (f'{spec_joint} {method}: {est.f.size} points; eq 2.7 (+ D_l) fit '
-                       f'{fit.band[0]:g}-{fit.band[1]:g} Hz, {fit.sources}: antiresonance '
+                       f'{fit.band[0]:g}-{fit.band[1]:g} Hz, {fit.sources} ({fit.load_note}): '
+                       f'antiresonance '
                        f'{fit.f_antiresonance:.3f} Hz, resonance {fit.f_resonance:.3f} Hz '
                        f'(at the posture {fit.f_resonance_local:.3f}), k_j {fit.kj:.4g} N m/rad, '
                        f'J_l {fit.Jl:.4g} kg m^2, D_l {fit.Dl:.3g} N m s/rad, N_e/N '

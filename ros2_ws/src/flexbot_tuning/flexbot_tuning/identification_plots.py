@@ -81,20 +81,25 @@ def bode(path, title, points=(), models=(), f_range=None, phase=True):
 
 
 def step_plot(path, title, record, j, step):
-    """The step's load position (ground truth) and IMU projection with the analysed window."""
+    """The step's load position (in the sim its ground truth) and IMU projection with the
+    analysed window, each with the k_j, d_j its own analysis gave."""
     s = record.signals
     t = np.asarray(s['time'])
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True)
-    q = np.asarray(s['load_position'])[:, j]
-    axes[0].plot(t, q - q[0], label='load position (ground truth)')
-    axes[0].plot(t, np.asarray(s['load_position_ref'])[:, j] - q[0], '--', label='reference')
+    qref = np.asarray(s['load_position_ref'])[:, j]
+    q = np.asarray(s['load_position'])[:, j] if 'load_position' in s else None
+    q0 = q[0] if q is not None and np.isfinite(q[0]) else qref[0]
+    p = step.get('position')
+    if q is not None and np.all(np.isfinite(q)):
+        axes[0].plot(t, q - q0, label='load position (sim: ground truth)' + (
+            f': k_j {p.kj:.4g}, d_j {p.dj:.4g}' if p is not None else ''))
+    axes[0].plot(t, qref - q0, '--', label='reference')
     t0, t1 = step['window']
     for ax in axes:
         ax.axvspan(t0, t1, color='0.9', zorder=0)
         ax.grid(True, alpha=0.3)
-    p = step['position']
     axes[0].set_ylabel('q - q0 [rad]')
-    axes[0].set_title(f'{title}: k_j {p.kj:.4g} N m/rad, d_j {p.dj:.4g} N m s/rad')
+    axes[0].set_title(title)
     axes[0].legend(fontsize=8)
     if record.imu_t is not None and step.get('imu') is not None:
         im = step['imu']
@@ -122,7 +127,8 @@ def plot_result(res, plot_dir, nominal=None, truth=None, prefix='identification'
         rec = res.step.get('record')
         if rec is not None:
             out.append(step_plot(os.path.join(plot_dir, f'{prefix}_step_j{j + 1}.png'),
-                                 f'J{j + 1} step (sec 5.3)', rec, j, res.step))
+                                 f'J{j + 1} step (sec 5.3): k_j {res.k_j:.4g} N m/rad, d_j '
+                                 f'{res.d_j:.4g} N m s/rad', rec, j, res.step))
         return out
     marker = 'o' if res.method == 'sweep' else 'x'
     label = 'sweep' if res.method == 'sweep' else 'sine by sine'

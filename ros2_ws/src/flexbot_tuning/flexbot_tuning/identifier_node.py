@@ -102,6 +102,16 @@ class IdentifierNode(Node):
                                                      'record go'))
         dp('service_timeout', 10.0, _desc('seconds to wait for a servo service'))
         dp('iteration_timeout', 600.0, _desc('wall-clock limit of one servo iteration [s]'))
+        dp('step_load_source', 'imu',
+           _desc("where the step method's k_j, d_j come from: 'imu' (the tool IMU, "
+                 "/flexbot/imu, as sec 5.4 measured the robot) or 'load_position' "
+                 "(/flexbot/load/joint_states: a real robot's load-side encoder; in the "
+                 "simulator its ground truth, for sim studies only). The other is reported "
+                 "beside it when there", read_only=True))
+        self.step_source = self.get_parameter('step_load_source').value
+        if self.step_source not in idf.STEP_SOURCES:
+            raise ValueError(f'step_load_source must be one of {list(idf.STEP_SOURCES)}, '
+                             f'not {self.step_source!r}')
         self.params = load_robot_params(self.get_parameter('params_file').value or None)
         self.model = build_model(self.params)
         self.dt = 1.0 / float(self.get_parameter('rate').value)
@@ -364,8 +374,8 @@ class IdentifierNode(Node):
             ident, notes = shaping.identify_step(
                 self.port, self.params, self.model, spec.j, spec.posture, n_it,
                 amplitude=spec.amplitude, feedback=feedback,
-                cancelled=lambda: handle.is_cancel_requested, record_imu=True,
-                method=idf.STEP_METHOD)
+                cancelled=lambda: handle.is_cancel_requested, method=idf.STEP_METHOD,
+                load_source=self.step_source)
         except shaping.Cancelled:
             cancelled = True
         except shaping.ShapingError as exc:
@@ -386,7 +396,8 @@ class IdentifierNode(Node):
         res = idf.step_result(spec.joint, st, ident.Jl,
                               note=f' with ILC ({n_run} iterations, motor error 2-norm '
                                    f'{ident.ilc_norms[0]:.3g} -> {min(ident.ilc_norms):.3g} rad)',
-                              load_damping=float(self.params.load_damping[spec.j]))
+                              load_damping=float(self.params.load_damping[spec.j]),
+                              source=self.step_source)
         _fill_result(result, res)
         if goal.plot_dir:
             result.plot_paths = self._plots(res, spec, goal.plot_dir)
@@ -400,11 +411,11 @@ class IdentifierNode(Node):
 
     def _ilc_step_analysis(self, ident, spec):
         """The step analysis dict of :func:`identification.step_result` from the shaper's
-        Identified: the ground truth's eqs 5.1-5.6 (done by shaping) and the IMU's on the same
-        (best) run, its window from the end of the move to the end of the hold."""
+        Identified: eqs 5.1-5.6 on the best run's IMU and on its load position (both done by
+        shaping.Procedure.identify, k_j and d_j from step_load_source), its window from the end
+        of the move to the end of the hold, and the run as a Record for the plots."""
         from flexbot_tuning import shaping
         last = ident.runs[1]
-        j = spec.j
         t = last.time
         t0 = shaping.ID_REST + shaping.ID_STEP['rise_time'] + 0.01
         window = (t0, t0 + shaping.ID_STEP['hold'] - 0.02)
@@ -414,24 +425,12 @@ class IdentifierNode(Node):
                'motor_velocity': np.vstack([np.zeros((1, 6)), np.diff(last.motor, axis=0)]) /
                last.dt}
         rec = idf.Record('step', 'ok', last.dt, {}, sig, start_time=0.0)
-        st = {'position': ident.step, 'imu': None, 'imu_error': '', 'window': window,
-              'record': rec}
-        if last.imu is None:
-            st['imu_error'] = 'no IMU sample captured'
-            return st
-        q_hold = np.asarray(spec.posture, float).copy()
-        k = int(round(window[0] / last.dt))
-        q_hold[j] = float(last.load_ref[min(k, n - 1), j])
-        try:
-            direction, _ = idf.imu_direction(self.model, q_hold, j)
-            # the damped frequency looked for within an octave of the nominal antiresonance
-            tm = two_mass_parameters(self.params, j, spec.posture, model=self.model)
-            f_a = math.sqrt(tm.kj / ident.Jl) / (2 * math.pi)
-            st['imu'], st['imu_signal'] = idf.imu_step(t, last.imu, direction, ident.Jl,
-                                                       window, f_range=(0.5 * f_a, 2.0 * f_a))
+        st = {'position': ident.step_position, 'imu': ident.step_imu,
+              'imu_error': ident.imu_error, 'window': window, 'record': rec}
+        if ident.imu_signal is not None:
+            st['imu_signal'] = ident.imu_signal
+        if last.imu is not None:
             rec.imu_t, rec.imu_acc = t, last.imu
-        except ValueError as exc:
-            st['imu_error'] = str(exc)
         return st
 
     def _free_losses(self, j):
@@ -465,7 +464,8 @@ class IdentifierNode(Node):
         return idf.identify(records, joint, method, N, Jl=Jl, band=band, friction=friction,
                             settle=spec.settle if spec is not None else idf.DEFAULT_SETTLE,
                             frequencies=spec.frequencies if spec is not None else None,
-                            imu_dir=imu_dir, resolution=cfg['resolution'], imu=imu)
+                            imu_dir=imu_dir, resolution=cfg['resolution'], imu=imu,
+                            step_source=self.step_source)
 
     def _run_block(self, spec, b, cfg, timing, cap=None):
         """One servo iteration; returns (Record or None, error message).  ``cap``: the IMU

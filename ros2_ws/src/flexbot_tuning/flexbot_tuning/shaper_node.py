@@ -30,8 +30,8 @@ from flexbot_runtime.rclpy_private import take_queued
 from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexbot_tuning.shaping import (JOINT_NAMES, LEAD_IN, Cancelled, Goal, Run, ServoPort,
-                                    ShapingError, shape)
+from flexbot_tuning.shaping import (JOINT_NAMES, LEAD_IN, LOAD_SOURCES, Cancelled, Goal, Run,
+                                    ServoPort, ShapingError, shape)
 
 ACTION = '/flexbot/shaping/shape'
 
@@ -232,6 +232,15 @@ class ShaperNode(Node):
             'this + 60 s)'))
         self.declare_parameter('plot_dir', '', d(
             description='directory for the plots of each goal (empty = no plots)'))
+        self.declare_parameter('step_load_source', 'imu', d(
+            description="where the identification step's k_j, d_j come from: 'imu' (the "
+            "tool IMU, /flexbot/imu, as sec 5.4 measured the robot) or 'load_position' "
+            "(/flexbot/load/joint_states: a real robot's load-side encoder; in the simulator "
+            "its ground truth, for sim studies only)", read_only=True))
+        self.step_source = self.get_parameter('step_load_source').value
+        if self.step_source not in LOAD_SOURCES:
+            raise ValueError(f'step_load_source must be one of {list(LOAD_SOURCES)}, not '
+                             f'{self.step_source!r}')
         from flexbot_description.model import build_model
         from flexbot_description.params import load_robot_params
         self.params = load_robot_params(self.get_parameter('params_file').value or None)
@@ -274,7 +283,8 @@ class ShaperNode(Node):
             goal = Goal(list(g.joints), task=g.task, k_j=list(g.k_j), d_j=list(g.d_j),
                         ilc_iterations=int(g.ilc_iterations), method=g.method or 'modification',
                         learn_feedforward=bool(g.learn_feedforward), apply=bool(g.apply),
-                        start_positions=list(g.start_positions) or None)
+                        start_positions=list(g.start_positions) or None,
+                        load_source=self.step_source)
             if g.posture and goal.start_positions is None:
                 try:
                     goal.start_positions = list(self.params.posture(g.posture))

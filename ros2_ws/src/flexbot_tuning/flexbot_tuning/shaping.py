@@ -44,6 +44,12 @@ from flexbot_tuning.trajectory_modification import (SingleMass, check_reference_
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
 METHODS = ('modification', 'direct', 'zv', 'zvd')
+# where the identification step's load side comes from (Procedure.identify): 'imu' the tool
+# IMU's acceleration along joint j's direction (what sec 5.4 measured on the robot, Figs
+# 5.13-5.15; the default), 'load_position' the load-side joint position of the runs (a real
+# robot's load-side encoder; in the simulator /flexbot/load/joint_states is its ground truth,
+# so only a sim study that says so may pick it: DESIGN.md sec 7)
+LOAD_SOURCES = ('imu', 'load_position')
 ID_STEP = {'amplitude': 0.2, 'rise_time': 0.16, 'hold': 1.0, 'settle': 0.5}
 ID_REST = 0.1          # s at rest before the identification step (see Procedure.identify)
 LEAD_IN = 0.1          # s at rest before the desired motion of a shaped run (Procedure.shape)
@@ -150,6 +156,7 @@ class Goal:
     learn_feedforward: bool = False
     apply: bool = False
     deflection: bool = True              # modification/direct: + N tau_ext / (d_j s + k_j)
+    load_source: str = 'imu'             # the identification step's load side (LOAD_SOURCES)
 
 
 @dataclass
@@ -171,7 +178,12 @@ class Identified:
     zeta: float
     ilc_norms: list
     runs: tuple           # (first run, last run) of the identification step
-    step: object          # the StepIdResult
+    step: object          # the StepIdResult k_j, d_j came from (of ``source``)
+    source: str = 'imu'   # LOAD_SOURCES: where ``step``'s load side came from
+    step_imu: object = None        # eqs 5.1-5.6 on the IMU (None: no IMU, or it failed)
+    step_position: object = None   # on the load position (sim: ground truth, to judge by)
+    imu_error: str = ''            # why step_imu is None
+    imu_signal: np.ndarray | None = None   # the projected IMU acceleration (T,) [m/s^2]
 
 
 @dataclass
@@ -343,6 +355,9 @@ def _check_goal(goal: Goal, ilc_needed):
         idx.append(JOINT_NAMES.index(jn))
     if goal.method not in METHODS:
         raise ShapingError(f'unknown method {goal.method!r}; valid: {list(METHODS)}')
+    if goal.load_source not in LOAD_SOURCES:
+        raise ShapingError(f'unknown load_source {goal.load_source!r}; valid: '
+                           f'{list(LOAD_SOURCES)}')
     n = len(goal.joints)
     k = list(goal.k_j) or [0.0] * n
     d = list(goal.d_j) or [0.0] * n
@@ -486,9 +501,16 @@ class Procedure:
         return first, best[0], best[1], norms
 
     # ------------------------------------------------------------------ steps
-    def identify(self, j, iterations, amplitude=ID_STEP['amplitude'], method='fit'):
+    def identify(self, j, iterations, amplitude=ID_STEP['amplitude'], method='fit',
+                 load_source='imu'):
         """ILC on a fast step of joint j from the start posture, then eqs 5.1-5.6
-        (step_id.identify_from_step with ``method``)."""
+        (step_id.identify_from_step with ``method``) on the load side of the best run, taken
+        from ``load_source`` (LOAD_SOURCES): the tool IMU by default (recorded during the ILC
+        runs; a port that cannot read it makes this fail, saying so), or the load position.
+        Both are analysed when there; k_j, d_j come from ``load_source`` only."""
+        if load_source not in LOAD_SOURCES:
+            raise ShapingError(f'unknown load_source {load_source!r}; valid: '
+                               f'{list(LOAD_SOURCES)}')
         q, dq, ddq = identification_step(j, self._start_q, self.port.dt, amplitude=amplitude,
                                          rest=ID_REST)
         p = self.params
@@ -498,24 +520,66 @@ class Procedure:
         # a rest first (ID_REST): the feedforward of the first sample, held while the servo
         # waits for the start (ServoCore.arm), is then the holding torque
         base = Load(q=q, dq=dq, ddq=ddq, label=f'identification step:{JOINT_NAMES[j]}')
-        first, last, _, norms = self._learn(base, [j], iterations, 'ilc')
+        phases = self.imu_phases
+        if load_source == 'imu':
+            self.imu_phases = tuple(phases) + ('ilc',)
+        try:
+            first, last, _, norms = self._learn(base, [j], iterations, 'ilc')
+        finally:
+            self.imu_phases = phases
         Jl = self.jl(j, self._start_q)
         t0 = ID_REST + ID_STEP['rise_time'] + 0.01
-        try:
-            res = identify_from_step(last.time, last.load[:, j], Jl, source='position',
-                                     method=method, t_start=t0,
-                                     t_end=t0 + ID_STEP['hold'] - 0.02)
-        except ValueError as exc:
-            raise ShapingError(f'{JOINT_NAMES[j]}: no damped oscillation to identify after '
-                               f'{iterations} ILC iterations ({exc})') from exc
+        window = (t0, t0 + ID_STEP['hold'] - 0.02)
+        name = JOINT_NAMES[j]
+        pos = pos_err = None
+        if np.all(np.isfinite(last.load[:, j])):
+            try:
+                pos = identify_from_step(last.time, last.load[:, j], Jl, source='position',
+                                         method=method, t_start=window[0], t_end=window[1])
+            except ValueError as exc:
+                pos_err = str(exc)
+        else:
+            pos_err = 'no load-side position in the runs'
+        imu, imu_err, imu_sig = self._identify_imu(j, last, Jl, window, method)
+        res, err = (imu, imu_err) if load_source == 'imu' else (pos, pos_err)
+        if res is None:
+            where = ('the tool IMU' if load_source == 'imu' else 'the load-side position')
+            raise ShapingError(f'{name}: no damped oscillation to identify from {where} after '
+                               f'{iterations} ILC iterations ({err})')
         if not (res.zeta < 0.9 and np.isfinite(res.kj) and res.kj > 0 and res.dj > 0):
-            raise ShapingError(f'{JOINT_NAMES[j]}: the step response after ILC shows no usable '
+            raise ShapingError(f'{name}: the step response after ILC shows no usable '
                                f'oscillation (zeta {res.zeta:.3g}, f_d {res.f_d:.3g} Hz)')
         self.feedback(Feedback('identify', 1, norms[-1], float('nan'),
-                               f'{JOINT_NAMES[j]}: f_d {res.f_d:.3f} Hz, zeta {res.zeta:.4f}, '
-                               f'k_j {res.kj:.4g} N m/rad, d_j {res.dj:.4g} N m s/rad'))
-        return Identified(JOINT_NAMES[j], res.kj, res.dj, Jl, res.f_d, res.zeta, norms,
-                          (first, last), res)
+                               f'{name}: f_d {res.f_d:.3f} Hz, zeta {res.zeta:.4f}, '
+                               f'k_j {res.kj:.4g} N m/rad, d_j {res.dj:.4g} N m s/rad '
+                               f'(from the {"IMU" if load_source == "imu" else "load position"})'))
+        return Identified(name, res.kj, res.dj, Jl, res.f_d, res.zeta, norms, (first, last),
+                          res, source=load_source, step_imu=imu, step_position=pos,
+                          imu_error=imu_err, imu_signal=imu_sig)
+
+    def _identify_imu(self, j, run, Jl, window, method):
+        """Eqs 5.1-5.6 on the IMU of ``run`` (sec 5.4, Figs 5.13-5.15): the tool's specific
+        force projected on joint j's direction at the posture held after the move (nominal
+        kinematics, identification.imu_direction), the damped frequency looked for within an
+        octave of the nominal antiresonance (the IMU also sees the wrist's modes and noise).
+        Returns (StepIdResult or None, why not, projected signal or None)."""
+        if run.imu is None:
+            return None, 'no IMU sample captured (the port records none)', None
+        from flexbot_description.linearize import two_mass_parameters
+        from flexbot_tuning.identification import imu_direction, imu_step
+        n = len(run.load_ref)
+        q_hold = np.asarray(self._start_q, float).copy()
+        k = int(round(window[0] / run.dt))
+        q_hold[j] = float(run.load_ref[min(k, n - 1), j])
+        try:
+            direction, _ = imu_direction(self.model, q_hold, j)
+            tm = two_mass_parameters(self.params, j, self._start_q, model=self.model)
+            f_a = math.sqrt(tm.kj / Jl) / (2 * math.pi)
+            res, sig = imu_step(run.time, run.imu, direction, Jl, window,
+                                f_range=(0.5 * f_a, 2.0 * f_a), method=method)
+        except ValueError as exc:
+            return None, str(exc), None
+        return res, '', sig
 
     def external_torques(self, joints, models, q, dq, ddq):
         """{j: tau_ext} [N m]: the nominal rigid-body load torque of the desired motion (eq 2.9,
@@ -624,7 +688,7 @@ class Procedure:
         identified, ilc_norms = [], []
         for i, j in enumerate(joints):
             if k[i] == 0:
-                ident = self.identify(j, goal.ilc_iterations)
+                ident = self.identify(j, goal.ilc_iterations, load_source=goal.load_source)
                 identified.append(ident)
                 ilc_norms += ident.ilc_norms
                 k[i], d[i] = ident.kj, ident.dj
@@ -730,21 +794,19 @@ class Procedure:
 
 
 def identify_step(port, params, model, j, q0, iterations, amplitude=ID_STEP['amplitude'],
-                  feedback=None, cancelled=None, record_imu=False, method='fit'):
+                  feedback=None, cancelled=None, method='fit', load_source='imu'):
     """Sec 5.4's identification on its own (the identifier's ``step`` method calls it; the
     shaper's :meth:`Procedure.shape` runs the same :meth:`Procedure.identify`): ILC on a fast
     motor-side step of joint ``j`` from the posture ``q0`` (``iterations`` at most, stopped
-    when converged), then eqs 5.1-5.6 on the ground truth of the best run, with the nominal J_l
-    of ``q0`` (step_id.identify_from_step's ``method``).  With ``record_imu`` the port
-    records the IMU of every ILC run (Run.imu), so the caller can apply eqs 5.1-5.6 to the IMU
-    of the same run.  Returns (Identified, notes);
+    when converged), then eqs 5.1-5.6 on the load side of the best run from ``load_source``
+    (the tool IMU by default; LOAD_SOURCES), with the nominal J_l of ``q0``
+    (step_id.identify_from_step's ``method``); the other source is analysed beside it when
+    there (Identified.step_imu, step_position).  Returns (Identified, notes);
     ShapingError / Cancelled as :func:`shape`.  Leaves the last step loaded in the servo."""
     proc = Procedure(port, params, model, feedback, cancelled)
     proc._start_q = np.asarray(q0, dtype=float).copy()
-    if record_imu:
-        proc.imu_phases = ('evaluate', 'ilc')
     return proc.identify(int(j), int(iterations), amplitude=float(amplitude),
-                         method=method), proc.notes
+                         method=method, load_source=load_source), proc.notes
 
 
 def shape(port, params, model, goal, feedback=None, cancelled=None, restore=True):

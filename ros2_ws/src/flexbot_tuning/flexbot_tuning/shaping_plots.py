@@ -65,7 +65,8 @@ def write_plots(out: Outcome, directory, model=None, prefix=''):
         ax[1].set_ylabel('load [rad]')
         ax[1].set_xlabel('t [s]')
         ax[1].set_title(f'load-side step response (Fig 5.5): f_d {ident.f_d:.3f} Hz, zeta '
-                        f'{ident.zeta:.4f}, k_j {ident.kj:.4g}, d_j {ident.dj:.4g}')
+                        f'{ident.zeta:.4f}, k_j {ident.kj:.4g}, d_j {ident.dj:.4g} (from the '
+                        f'{"IMU" if ident.source == "imu" else "load position"})')
         ax[1].legend()
         ax[2].semilogy(np.arange(1, len(ident.ilc_norms) + 1), ident.ilc_norms, 'o-')
         ax[2].set_xlabel('ILC iteration')

@@ -324,6 +324,8 @@ def test_step_analysis_on_eq_5_1(params):
     lp[:, 0], lr[:, 0] = q, qref
     sig['load_position'], sig['load_position_ref'] = lp, lr
     rec = idf.Record('trajectory', 'ok', DT, {}, sig)
-    res = idf.identify([rec], 'joint_1', 'step', 145.0, Jl=Jl)
+    with pytest.raises(ValueError, match='no estimate from the tool IMU'):
+        idf.identify([rec], 'joint_1', 'step', 145.0, Jl=Jl)      # the default source: IMU
+    res = idf.identify([rec], 'joint_1', 'step', 145.0, Jl=Jl, step_source='load_position')
     assert res.k_j == pytest.approx(Jl * wn ** 2, rel=0.01)
     assert res.zeta == pytest.approx(z, rel=0.05)

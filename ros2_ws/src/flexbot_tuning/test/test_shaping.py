@@ -43,10 +43,11 @@ class LinearPort(ServoPort):
     u) with e0 a lag error of the reference and u the added feedforward (sign -1: diverges)."""
     dt = DT
 
-    def __init__(self, kj=1.3e5, dj=380.0, sign=1.0):
-        self.kj, self.dj, self.sign = kj, dj, sign
+    def __init__(self, kj=1.3e5, dj=380.0, sign=1.0, imu=True):
+        self.kj, self.dj, self.sign, self.imu = kj, dj, sign, imu
         self.loads = []
         self.calls = 0
+        self.imu_runs = 0
 
     def load(self, what: Load):
         self.loads.append(what)
@@ -76,7 +77,16 @@ class LinearPort(ServoPort):
         u = w.feedforward.get(0, np.zeros(len(q)))
         motor[:, 0] = ref[:, 0] - (e0 - self.sign * lfilter(PB, PA, u))
         load[:, 0] = load_response(m, motor[:, 0], DT)
-        return Run('ok', f'{len(q)} samples', DT, ref, motor, q, load)
+        imu = None
+        if self.imu and self.record_imu:
+            # the tool's specific force: J1's load acceleration along its lever (the column
+            # of the tool0 Jacobian does not depend on J1's angle) plus a constant gravity
+            self.imu_runs += 1
+            from flexbot_tuning.identification import imu_direction
+            u, r = imu_direction(MODEL, PARAMS.posture('home'), 0)
+            acc = np.gradient(np.gradient(load[:, 0], DT), DT)
+            imu = np.outer(acc, u * r) + np.array([0.0, 0.0, 9.81])
+        return Run('ok', f'{len(q)} samples', DT, ref, motor, q, load, imu=imu)
 
     def gains(self):
         return {'kp': np.full(6, 10.0), 'kv': np.full(6, 0.23), 'ki': np.full(6, 0.1)}
@@ -98,8 +108,12 @@ def test_identified_on_the_step_and_the_modification_removes_the_vibration():
     fb = []
     out = shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1', ilc_iterations=6),
                 feedback=fb.append)
+    # k_j, d_j from the IMU (the default load source), the load position's beside them
+    ident = out.identified[0]
+    assert ident.source == 'imu' and ident.step is ident.step_imu and port.imu_runs >= 6
     assert out.kj[0] == pytest.approx(1.3e5, rel=0.01)
     assert out.dj[0] == pytest.approx(380.0, rel=0.05)
+    assert ident.step_position.kj == pytest.approx(1.3e5, rel=0.01)
     assert [f.phase for f in fb].count('ilc') == 6 and fb[-1].phase == 'evaluate'
     assert out.identified[0].ilc_norms[-1] < 0.05 * out.identified[0].ilc_norms[0]
     # the motor's own lag error (no ILC on the shaped task) limits what the modification does
@@ -260,3 +274,19 @@ def test_the_imu_shows_the_load_error_above_its_cut_off():
         imu_load_error(MODEL, qd, dqd, ddqd, imu[:, :2], [0], DT)
     with pytest.raises(ValueError, match='IMU samples'):
         imu_load_error(MODEL, qd, dqd, ddqd, np.full((n, 3), np.nan), [0], DT)
+
+
+def test_the_step_load_source_decides_where_k_j_comes_from_and_a_missing_imu_is_an_error():
+    """load_source 'imu' (default) on a port that records no IMU: refused, saying so (never
+    the load position instead); 'load_position' then identifies from the load position."""
+    port = LinearPort(imu=False)
+    with pytest.raises(ShapingError, match='IMU'):
+        shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1', ilc_iterations=3))
+    out = shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1', ilc_iterations=6,
+                                          load_source='load_position'))
+    ident = out.identified[0]
+    assert ident.source == 'load_position' and ident.step_imu is None and 'IMU' in \
+        ident.imu_error
+    assert out.kj[0] == pytest.approx(1.3e5, rel=0.01)
+    with pytest.raises(ShapingError, match='load_source'):
+        shape(port, PARAMS, MODEL, Goal(['joint_1'], task='step:joint_1', load_source='truth'))
