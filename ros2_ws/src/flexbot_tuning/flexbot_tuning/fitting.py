@@ -45,11 +45,17 @@ import numpy as np
 from scipy import optimize
 
 __all__ = ['TwoMassFit', 'DampedInertiaFit', 'RationalFit', 'two_mass_frf',
-           'two_mass_transmissibility', 'fit_two_mass',
+           'two_mass_transmissibility', 'fit_two_mass', 'T_MIN_POINTS',
            'fit_damped_inertia', 'fit_rational', 'modes', 'TWO_MASS_BAND', 'DAMPED_INERTIA_BAND',
            'RATIONAL_BAND']
 
 TWO_MASS_BAND = (1.0, 40.0)
+# The fewest points of a transmissibility T that fit_two_mass fits together with H.  T adds one
+# parameter, N_e: J_l, k_j, d_j and D_l are shared with u -> dtheta_m, which fixes them (the
+# antiresonance w_a = sqrt(k_j / J_l) at its notch); below w_a, T = N_e^-1 / (1 - (w / w_a)^2),
+# so one complex point (two real residuals) would determine N_e.  Four (eight residuals for one
+# parameter) keep a single bad point from setting it alone.
+T_MIN_POINTS = 4
 DAMPED_INERTIA_BAND = (1.0, 8.0)
 RATIONAL_BAND = (1.0, 20.0)
 
@@ -154,7 +160,9 @@ class TwoMassFit:
     and the optimiser's message.  ``Dl`` the load-side damping to ground and ``Ne`` the load
     side's effective ratio (:func:`two_mass_frf`; 0 and N for plain eq 2.7);
     ``f_resonance_local`` the undamped resonance of the joint as measured at the posture,
-    sqrt(k_j (1/J_l + 1/(N N_e J_m)))/2pi; ``sources`` 'motor' or 'motor+load'."""
+    sqrt(k_j (1/J_l + 1/(N N_e J_m)))/2pi; ``sources`` 'motor' or 'motor+load'; ``load_note``
+    the caller's account of it (identification.fit_response: the points of T used, or why the
+    load side was not)."""
     Jm: float
     Jl: float
     N: float
@@ -171,6 +179,7 @@ class TwoMassFit:
     Dl: float = 0.0
     Ne: float | None = None
     sources: str = 'motor'
+    load_note: str = ''          # which data the fit used and why (fit_response)
 
     def __post_init__(self):
         if self.Ne is None:
@@ -312,7 +321,7 @@ def fit_two_mass(f, H, N: float, band=TWO_MASS_BAND, weights=None, x0=None,
             raise ValueError('T_weights must be finite, >= 0 and one per frequency')
         tw = np.where(np.isfinite(T) & (T != 0), tw, 0.0)
         T = np.where(tw > 0, T, 1.0)
-        fT, Tb, twb, _ = _data(f_in, T, band, tw, 4)
+        fT, Tb, twb, _ = _data(f_in, T, band, tw, T_MIN_POINTS)
     f, H, w, band = _data(f, H, band, weights, 8)
     if x0 is None:
         p0 = _initial_two_mass(f, H, N, w)

@@ -88,8 +88,12 @@ torque back with 1/N.  The motor side then shows k_j / (N N_e) and no fit of u -
 alone can tell N_e from k_j (-6 % on k_2).  The load side seen by the tool IMU gives the
 transmissibility theta_l / theta_m, which is fitted together with u -> dtheta_m below 0.8 x the
 antiresonance (T_BELOW; there it is N_e^-1 / (1 - (w/w_a)^2) whatever the amplitude-dependent
-friction does to the notch) and separates them.  Without the IMU over every iteration the fit is
-the motor side's alone.
+friction does to the notch) and separates them, at the points whose T is good enough
+(MIN_COHERENCE of T's H1 coherence; sine by sine :func:`_lockin_quality`, from the lock-in's
+standard errors: the broadband snr it used before judged the IMU by all its noise and left out
+every J2 tone below 13 Hz, so J2's sine by sine fell back to the motor side).  Without the IMU
+over every iteration, or with fewer than fitting.T_MIN_POINTS such points, the fit is the motor
+side's alone; the result's message says which (TwoMassFit.load_note).
 
 **The load side from the IMU** (sec 2.5's third measurement; a real M-16iB has no load
 encoder, and the sim's ground truth IterationSignals.load_position is never used for an
@@ -498,7 +502,9 @@ class FrfEstimate:
     G_cl, per point; method 'sweep' or 'sine_by_sine'; ``T`` the transmissibility
     theta_l / theta_m with theta_l from the tool IMU (module docstring) when every record holds
     it (None otherwise): the ratio of u_ref -> theta_l to u_ref -> theta_m, in which the loop
-    cancels (both are driven by the same applied torque)."""
+    cancels (both are driven by the same applied torque); ``T_coherence`` its quality, the H1
+    coherence (sweep) or :func:`_lockin_quality` (sine by sine: from the lock-in's standard
+    errors, not the broadband snr)."""
     f: np.ndarray
     G_cl: np.ndarray
     G: np.ndarray
@@ -508,7 +514,7 @@ class FrfEstimate:
     blocks: list = field(default_factory=list)
     amplitude: np.ndarray | None = None     # the injected torque's amplitude [N m], per point
     T: np.ndarray | None = None             # theta_l / theta_m (theta_l from the IMU), per point
-    T_coherence: np.ndarray | None = None   # coherence (sweep) or 1 - 10^(-snr/10) of theta_l
+    T_coherence: np.ndarray | None = None   # T's coherence (sweep) or _lockin_quality
 
 
 def _excited_band(u, dt, level=0.9, margin=DEFAULT_MARGIN):
@@ -682,6 +688,27 @@ def _imu_transmissibility(imu, f, Hf, Hz, cf, cz):
     return nf_.sum(axis=1) / nz_.sum(axis=1), np.minimum(cf[i, kf], cz[i, kz])
 
 
+def _lockin_quality(H, std):
+    """The sine-by-sine counterpart of the sweep's coherence for a ratio of lock-in phasors
+    (T = H[1] / H[0], both per unit u_ref): S / (S + N) = 1 / (1 + var(T) / |T|^2) of the
+    estimate itself, var(T) / |T|^2 = sum (std_k / |H_k|)^2 to first order (the standard errors
+    of frf.sine_by_sine_frf: the residual's variance times the regression's covariance, i.e. the
+    noise WITHIN the lock-in's bandwidth; the input's share, nil for the servo's exact tone, is
+    counted twice).  H1's coherence gamma^2 is the same S / (S + N) within a bin.  MIN_COHERENCE
+    (0.8) then admits a T whose standard error is below 50 %.  The broadband 1 - 10^(-snr/10)
+    of the motor side (snr over the whole residual) would judge the IMU by all its noise up to
+    the Nyquist frequency, of which a dwell of n samples passes about 2/n: at J2's posture
+    (tool0 0.037 m from J2's axis) the IMU's broadband snr is -3..+3 dB on every tone below
+    13 Hz (that measure 0-0.2: every tone left out, the fit fell back to the motor side) while
+    T's standard error there is 1.3-3.5 % (this measure > 0.998)."""
+    H, std = np.asarray(H, complex), np.asarray(std, float)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        rel2 = float(np.sum((std / np.abs(H)) ** 2))
+    if not np.isfinite(rel2):
+        return 0.0
+    return 1.0 / (1.0 + rel2)
+
+
 def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAULT_SETTLE,
                  frequencies=None, min_gap=20, imu=None) -> FrfEstimate:
     """The FRF of joint ``j`` from the identification records (module docstring).  Sweep: the
@@ -765,8 +792,15 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             seg = {'freq_hz': [ft], 'start': np.array([start]), 'stop': np.array([stop])}
             v = np.asarray(r.signals['motor_velocity'])[:, j]
             u_all = np.asarray(r.signals['excitation'])[:, j]
-            y = v if not load else np.column_stack([
-                v, imu.operator(np.asarray(r.signals['motor_position'])[:, j], r.dt), ap])
+            if load:
+                # one tone, one projection p (real: the columns -w^2 V + G are real), so
+                # p . z and p . f are formed before the lock-in, which is linear: T is the same
+                # as (p . H_u->f) / (p . H_u->z), and each of the two has its own standard error
+                pv = imu.projection([ft])[0]
+                z = imu.operator(np.asarray(r.signals['motor_position'])[:, j], r.dt)
+                y = np.column_stack([v, z @ pv, ap @ pv])
+            else:
+                y = v
             F = frf.sine_by_sine_frf(u_all, y, r.dt, seg)
             H0 = F.H[0] if not load else F.H[0, 0]
             snr = np.atleast_1d(F.snr_db[0])
@@ -775,11 +809,8 @@ def estimate_frf(records, j, method, resolution=DEFAULT_RESOLUTION, settle=DEFAU
             c_l.append(1.0 - 10 ** (-snr[0] / 10))
             s_l.append(np.atleast_1d(F.std[0])[0])
             if load:
-                c = 1.0 - 10 ** (-np.asarray(snr, float) / 10)
-                t_, c_ = _imu_transmissibility(imu, [ft], F.H[0:1, 4:7], F.H[0:1, 1:4],
-                                               c[None, 4:7], c[None, 1:4])
-                tr.append(t_[0])
-                tcoh.append(c_[0])
+                tr.append(F.H[0, 2] / F.H[0, 1])
+                tcoh.append(_lockin_quality(F.H[0, 1:3], F.std[0, 1:3]))
             blocks.append({'frequency': ft, 'snr_db': float(snr[0]),
                            'amplitude': float(np.max(np.abs(u)))})
         o = np.argsort(f_l)
@@ -855,19 +886,30 @@ def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE,
         H = np.where(good, G, 1.0)
         motor = fitting.fit_two_mass(f, H, N, band=b, weights=w, load_damping=True)
         fit = motor
-        if est.T is not None:
+        if est.T is None:
+            note = ('the motor side alone: the estimate holds no load side (no IMU map at '
+                    'the posture, or the IMU missed samples)')
+        else:
             # the load side's ratio only below the antiresonance (T_BELOW of the motor-only
             # fit's): there T is N_e^-1 / (1 - (w / w_a)^2) whatever the damping, which the
             # friction makes amplitude dependent near the modes (J1: the fit then traded N_e
             # for the notch's depth, k_1 +7 %)
-            tw = np.where((est.T_coherence >= min_coherence) &
-                          (f <= T_BELOW * motor.f_antiresonance), w, 0.0)
+            f_t = T_BELOW * motor.f_antiresonance
+            below = (f >= b[0]) & (f <= min(b[1], f_t)) & (w > 0)
+            tw = np.where(below & (est.T_coherence >= min_coherence), w, 0.0)
+            n_b, n_t = int(np.count_nonzero(below)), int(np.count_nonzero(tw))
+            pts = 'tones' if est.method == 'sine_by_sine' else 'points'
             x0 = [motor.Jm, motor.Jl, motor.kj, motor.dj, motor.dm]
             try:
                 fit = fitting.fit_two_mass(f, H, N, band=b, weights=w, x0=x0,
                                            load_damping=True, T=est.T, T_weights=tw)
-            except ValueError:
-                fit = motor            # too few load-side points below the antiresonance
+                note = (f'the motor side with the IMU\'s transmissibility at {n_t} {pts} '
+                        f'from {b[0]:g} Hz to {T_BELOW:g} x the antiresonance, {f_t:.3g} Hz')
+            except ValueError as exc:
+                note = (f'the motor side alone, the load side not used: {n_t} of the {n_b} '
+                        f'{pts} from {b[0]:g} Hz to {T_BELOW:g} x the antiresonance, '
+                        f'{f_t:.3g} Hz, have a load-side quality >= {min_coherence:g}; {exc}')
+        fit.load_note = note
         names = ['J_m', 'J_l', 'k_j', 'd_j', 'd_m', 'N', 'J_m+J_l/N^2', 'D_l', 'N_e',
                  'resonance_local', 'k_j_motor', 'J_l_motor']
         values = [fit.Jm, fit.Jl, fit.kj, fit.dj, fit.dm, fit.N, fit.reduced_inertia, fit.Dl,

@@ -290,6 +290,71 @@ def test_sine_by_sine_with_the_imu(params):
     assert np.max(np.abs(idf.deg(est.T / T))) < 0.3
 
 
+def _plant_with_ne(tm, Ne, Dl):
+    """theta_m/u and theta_l/u of fitting.two_mass_frf's model (eq 2.7 with the load side's
+    damping to ground D_l and effective ratio N_e): u = theta_m (J_m s^2 + d_m s + (d_j s +
+    k_j)(J_l s + D_l) s / (N N_e Q)), theta_l = (d_j s + k_j) theta_m / (N_e Q), Q = J_l s^2 +
+    (d_j + D_l) s + k_j."""
+    Q = np.array([tm.Jl, tm.dj + Dl, tm.kj])
+    c = np.polymul([tm.dj, tm.kj], [tm.Jl, Dl]) / (tm.N * Ne)
+    den = np.polymul([1.0, 0.0], np.polyadd(np.polymul([tm.Jm, tm.dm], Q), c))
+    return control.tf(Q, den), control.tf(np.array([tm.dj, tm.kj]) / Ne, den)
+
+
+def test_sine_by_sine_load_side_under_broadband_imu_noise(params):
+    """J2's regime (tool0 0.037 m from its axis): the IMU's broadband snr is about 0 dB on every
+    tone below the antiresonance, its lock-in still good to a fraction of a dB.  T's quality is
+    the lock-in's (identification._lockin_quality), so the tones below T_BELOW x the
+    antiresonance are fitted and N_e != N is found (k_j within 1 %; the motor side alone: -4.8 %
+    here).  With the broadband measure (1 - 10^(-snr/10) < 0.8 on every such tone, checked
+    below) all were left out and the fit fell back to the motor side: the README's J2 sine by
+    sine.  Then the message says so and why."""
+    from flexbot_tuning import frf
+    tm, g, _, _ = loop(params)
+    Ne, Dl = 1.05 * tm.N, 0.3 * tm.dj
+    Gm, Gl = _plant_with_ne(tm, Ne, Dl)
+    Pm, Pl = (control.c2d(x, DT, 'zoh') for x in (Gm, Gl))
+    C = discrete_pid_tf(1.0, 0.05, 0.0, DT)
+    freqs = [float(f'{f:.3g}') for f in np.geomspace(2.0, 20.0, 12)]
+    ex = sine_by_sine(freqs, 1.0, DT, dwell=1.0, settle=0.5)
+    t = np.arange(ex.u.size) * DT
+    _, th = control.forced_response(control.feedback(Pm, C), T=t, U=ex.u)
+    _, ua = control.forced_response(control.feedback(1, C * Pm), T=t, U=ex.u)
+    _, ql = control.forced_response(Pl, T=t, U=ua)
+    rec = record(ex.u, g, [0.0], [1.0])
+    rec.signals['motor_position'][:, 0] = th
+    rec.signals['motor_velocity'][:, 0] = np.concatenate([[0.0], np.diff(th)]) / DT
+    rec.signals['load_position'][:, 0] = np.nan                   # not to be read
+    rng = np.random.default_rng(3)
+    rec.imu_acc = imu_of(ql, rng) + 1.0 * rng.standard_normal((t.size, 3))
+    f_t = idf.T_BELOW * antiresonance_resonance(tm)[0]
+    below = np.asarray(freqs) <= f_t
+    assert np.count_nonzero(below) == 7
+    for k in np.flatnonzero(below):                  # what the broadband measure made of them
+        seg = {'freq_hz': [freqs[k]], 'start': ex.segments['start'][k:k + 1],
+               'stop': ex.segments['stop'][k:k + 1]}
+        F = frf.sine_by_sine_frf(ex.u, rec.imu_acc @ IMU.projection([freqs[k]])[0], DT, seg)
+        assert 1 - 10 ** (-float(F.snr_db[0]) / 10) < idf.MIN_COHERENCE
+    est = idf.estimate_frf([rec], 0, 'sine_by_sine', settle=0.5, imu=IMU)
+    np.testing.assert_allclose(est.f, freqs, rtol=1e-3)
+    assert np.all(est.T_coherence[below] >= idf.MIN_COHERENCE), est.T_coherence
+    T = np.asarray((Gl / Gm)(2j * np.pi * est.f)).reshape(-1)
+    assert np.max(np.abs(idf.db(est.T[below] / T[below]))) < 0.2
+    assert np.max(np.abs(idf.deg(est.T[below] / T[below]))) < 2.0
+    res = idf.identify([rec], 'joint_1', 'sine_by_sine', tm.N, settle=0.5, imu=IMU)
+    assert res.fit.sources == 'motor+load', res.message
+    assert "the IMU's transmissibility at 7 tones" in res.message, res.message
+    assert res.parameter('N_e') == pytest.approx(Ne, rel=0.005)
+    assert res.k_j == pytest.approx(tm.kj, rel=0.01)
+    assert abs(res.parameter('k_j_motor') / tm.kj - 1) > 0.03     # what the load side fixes
+    # no tone good enough: the motor side alone, and the message says why
+    est.T_coherence[:] = 0.0
+    fit = idf.fit_response(est, 0, tm.N)[-1]
+    assert fit.sources == 'motor' and fit.Ne == tm.N
+    assert fit.load_note.startswith('the motor side alone, the load side not used: 0 of the '
+                                    '7 tones'), fit.load_note
+
+
 def test_sine_by_sine_estimate(params):
     tm, g, num, den = loop(params)
     freqs = [3.0, 7.0, 12.0, 25.0]
