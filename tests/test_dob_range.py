@@ -90,3 +90,22 @@ def test_two_parallel_stacks_give_the_serial_results(ros_env):
         if a.status == 'ok':
             assert a.cost == b.cost, (j, a.cost, b.cost)
     assert [v.stable for v in serial] == [True, True, False, True]
+
+
+def test_a_study_refuses_domains_where_flexbot_nodes_live(ros_env, processes, capsys):
+    """A stack no study started (a killed run's) on one of the study's domains would answer its
+    jobs' calls: dob_range refuses to start there (exit 2, naming the domain and the nodes)."""
+    import sys
+
+    from flexbot_runtime.orphans import flexbot_nodes_on
+    from harness import wait_for
+    domain = int(ros_env['ROS_DOMAIN_ID'])
+    processes.start([sys.executable, '-c', 'import rclpy; rclpy.init(); '
+                     "rclpy.spin(rclpy.create_node('servo_supervisor'))"], name='foreign')
+    wait_for(lambda: '/servo_supervisor' in flexbot_nodes_on(domain, wait=0.5).get(domain, ()),
+             60.0, what='the foreign node on the graph', period=0.2)
+    capsys.readouterr()
+    assert dr.main(['--joint', 'joint_4', '--per-decade', '1', '--workers', '1', '--quiet',
+                    '--no-confirm', '--refine', '0']) == 2
+    err = capsys.readouterr().err
+    assert f'ROS domain(s) {domain}' in err and 'servo_supervisor' in err, err

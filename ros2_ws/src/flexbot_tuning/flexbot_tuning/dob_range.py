@@ -592,6 +592,18 @@ def main(argv=None):
         count[0] += 1
         log(f'  [{count[0]}] {job.mode} {LABEL[job.axis]}={job.value:.4g}: {v.verdict}'
             + ('' if v.stable else f' ({v.detail[:90]})'))
+    if not args.no_sim:
+        from flexbot_runtime.orphans import describe
+        from .stack_runner import base_domain_id, foreign_domains
+        base = base_domain_id()
+        busy = foreign_domains(base, args.workers)
+        if busy:
+            print(f'dob_range: ROS domain(s) {", ".join(map(str, sorted(busy)))} of this '
+                  f'study\'s {args.workers} ({base}..{base + args.workers - 1}) already have '
+                  f'FlexBot nodes ({"; ".join(describe(v) for v in busy.values())}); their '
+                  f'services would answer the study\'s calls. Stop them, or set ROS_DOMAIN_ID '
+                  f'to the first of {args.workers} free domains', file=sys.stderr)
+            return 2
     truth = truth_revision()
     log(f'dob_range {args.joint}: truth (flexbot_sim) at {truth or "unknown revision"}')
     study = run_study(args.joint, args.axes, args.per_decade, decades, args.workers, args.task,

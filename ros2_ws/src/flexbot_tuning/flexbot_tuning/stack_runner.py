@@ -212,6 +212,15 @@ def base_domain_id():
     return 10 + (os.getpid() * 7) % 80
 
 
+def foreign_domains(base, n):
+    """{domain: [FlexBot nodes / services]} of the domains ``base .. base + n - 1`` on which
+    any lives now (flexbot_runtime.orphans.flexbot_nodes_on: ~4 s when they are clean).  A
+    caller of :func:`run_jobs` asks once before its study: a stack left on one of them (a
+    killed run's) would answer the jobs' service calls beside the job's own stack."""
+    from flexbot_runtime.orphans import flexbot_nodes_on
+    return flexbot_nodes_on(list(range(int(base), int(base) + int(n))))
+
+
 def _worker(domain_id, stack_kwargs, fn, jobs, out, parent_pid=None):
     """A process: one stack, ``fn(runner, job)`` for the jobs (index, job) in order, each
     result (index, True, value) or (index, False, message) onto the queue ``out``; a job that
