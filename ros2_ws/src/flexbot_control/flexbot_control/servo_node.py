@@ -752,7 +752,11 @@ def main(args=None):
         if stopped or isinstance(exc, ValueError):
             return 0 if stopped else 2
         raise
-    return spin_loop_process([loop], supervisor)
+    code = spin_loop_process([loop], supervisor)
+    # a run_iteration still waiting for the sim (gone, or cut off by SIGTERM) must not keep
+    # the process alive for its timeout (as in stack)
+    from flexbot_runtime.orphans import end_despite_stuck_callbacks
+    return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('servo'))
 
 
 if __name__ == '__main__':

@@ -146,6 +146,7 @@ def run_supervision_node(make_node, name, ready_message=None, args=None, num_thr
     from rclpy.executors import MultiThreadedExecutor
     rclpy.init(args=args)
     node = executor = None
+    code = 0
     try:
         node = make_node()
         executor = MultiThreadedExecutor(num_threads=num_threads)
@@ -155,12 +156,14 @@ def run_supervision_node(make_node, name, ready_message=None, args=None, num_thr
         executor.spin()
     except KeyboardInterrupt:
         pass
-    except ValueError as exc:                 # a bad parameter
-        rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
-        return 2
-    except Exception as exc:  # noqa: BLE001 - ExternalShutdownException: the shutdown awaited
+    except Exception as exc:  # noqa: BLE001 - sorted here
         from rclpy.executors import ExternalShutdownException
-        if not isinstance(exc, ExternalShutdownException):
+        if isinstance(exc, ExternalShutdownException) or not rclpy.ok():
+            pass          # the shutdown awaited, or SIGTERM while the node was being made
+        elif isinstance(exc, ValueError):     # a bad parameter
+            rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
+            code = 2
+        else:
             raise
     finally:
         if executor is not None:
@@ -168,4 +171,7 @@ def run_supervision_node(make_node, name, ready_message=None, args=None, num_thr
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    # a goal's callback still waiting for the servo (gone, or cut off by SIGTERM) must not
+    # keep the process alive for its timeout (service_timeout, iteration_timeout: minutes)
+    from flexbot_runtime.orphans import end_despite_stuck_callbacks
+    return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger(name))

@@ -559,8 +559,13 @@ def main(args=None):
     node = None
     try:
         node = SimNode()
-    except ValueError as exc:                   # a bad parameter: say which, exit 2
-        rclpy.logging.get_logger('sim').fatal(f'cannot start: {exc}')
+    except Exception as exc:  # noqa: BLE001 - sorted here
+        if not rclpy.ok():                      # SIGTERM / Ctrl-C while starting: exit 0
+            rclpy.try_shutdown()
+            return 0
+        if not isinstance(exc, ValueError):
+            raise
+        rclpy.logging.get_logger('sim').fatal(f'cannot start: {exc}')   # a bad parameter
         rclpy.try_shutdown()
         return 2
     try:
