@@ -189,6 +189,9 @@ def main():
     ap.add_argument('--duration', type=float, default=60.0, help='sweep duration [s]')
     ap.add_argument('--sbs', type=float, nargs='*', default=None,
                     help='sine-by-sine frequencies [Hz] (default 12 from 2 to 20 Hz)')
+    ap.add_argument('--methods', nargs='*', default=['sweep', 'sine_by_sine', 'step'],
+                    choices=['sweep', 'sine_by_sine', 'step'],
+                    help='which experiments to run (default all three)')
     ap.add_argument('--no-figures', action='store_true')
     ap.add_argument('--fig-dir', default=FIG_DIR, help='where the figures go (docs/figures)')
     ap.add_argument('--record-dir', default='/tmp/flexbot_identification',
@@ -215,12 +218,13 @@ def main():
                 truth, nom = models(j)
                 frf_seeds = a.frf_seeds if a.frf_seeds is not None else (
                     a.seeds if j < 3 else a.seeds[:1])
-                if seed in frf_seeds:
+                if seed in frf_seeds and 'sweep' in a.methods:
                     print(f'seed {seed} {joint} sweep {a.duration:g} s')
                     r, wall = st.identify(joint=joint, method='sweep', duration=a.duration)
                     rows.append(('sweep', jn, seed, r, wall))
                     frf_keep.setdefault((jn, 'sweep'), r)
                     print('  ' + r.message)
+                if seed in frf_seeds and 'sine_by_sine' in a.methods:
                     if j < 3:
                         sbs = sbs_for(j)
                         print(f'seed {seed} {joint} sine by sine ({len(sbs)} frequencies)')
@@ -229,7 +233,7 @@ def main():
                         rows.append(('sine_by_sine', jn, seed, r, wall))
                         frf_keep.setdefault((jn, 'sine_by_sine'), r)
                         print('  ' + r.message)
-                if j < 3:
+                if j < 3 and 'step' in a.methods:
                     print(f'seed {seed} {joint} step')
                     r, wall = st.identify(joint=joint, method='step', verbose=False)
                     rows.append(('step', jn, seed, r, wall))
