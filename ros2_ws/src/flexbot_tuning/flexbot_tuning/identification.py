@@ -126,12 +126,14 @@ holds.
 own routine, flexbot_tuning.shaping.identify_step: a fast motor-side step (0.1 rad by default,
 ILC_STEP_AMPLITUDE: 0.2 rad at J1's identification posture, J_l 49 kg m^2, asked the ILC for
 more than the 40 N m limit) made exact by ILC on an added feedforward, eqs 5.1-5.6 on the best
-run's ground truth and on its IMU (captured per sample).  The analysis is STEP_METHOD, step_id's
+run's IMU (captured per sample; k_j, d_j come from it, :func:`step_result` ``source``) and on its
+load position (in the sim the ground truth: reported beside, to judge the IMU's).  The analysis is STEP_METHOD, step_id's
 damped sinusoid with a Coulomb term in the envelope (the reducer's friction, which eq 5.1 leaves
 out, otherwise reads as viscous damping: J1's d_1 +64 % -> +26 %).  With ``ilc_iterations`` 0 the
 plain step: the motor-side step of sec 5.4 (0.2 rad on the joint in ``rise`` s, hold ``hold`` s,
 back) in pid mode; flexbot_tuning.step_id on the free decay during the hold, from two sources:
-the load-side ground truth (IterationSignals.load_position) and the IMU (the tool's specific
+the IMU (k_j, d_j by default) and the load-side position (IterationSignals.load_position, in the
+sim its ground truth) (the tool's specific
 force projected on the direction the joint moves the tool0 origin, from the nominal kinematics
 at the held posture: the tangential acceleration r ddq_j), J_l from the nominal model at the
 posture.

@@ -347,7 +347,8 @@ class IdentifierNode(Node):
         """The step with ILC (sec 5.4): flexbot_tuning.shaping.identify_step, the shaper's own
         routine, through the shaper's servo port (servo/set_trajectory with an added
         feedforward, run_iteration with the signals, the IMU captured per sample); eqs
-        5.1-5.6 on the best run's ground truth and on its IMU."""
+        5.1-5.6 on the best run's IMU (k_j, d_j with step_load_source imu) and on its load
+        position (the sim's ground truth, reported beside)."""
         from flexbot_tuning import shaping
         from flexbot_tuning.shaper_node import ServicePort
         n_it = spec.ilc_iterations
