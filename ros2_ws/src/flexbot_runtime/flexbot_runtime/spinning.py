@@ -34,14 +34,18 @@ def spin_until_shutdown(executor, context=None, slice_sec=0.5):
 
     Half-second slices of spin_until_future_complete on a future that never completes
     dispatch events without returning to Python between them (83k vs 53k in-process round
-    trips/s for spin_once slices) and still notice the shutdown within a slice."""
+    trips/s for spin_once slices) and still notice the shutdown within a slice.
+
+    A new future per slice: the executor adds a done callback to the future it spins on (the
+    SingleThreadedExecutor one per callback it runs), so one future kept for the whole spin
+    held every one of them, as many as callbacks ran (issue 15 item 5: ~170 lambdas a second
+    in the composed stack, ~2,000 per square iteration, never freed)."""
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException
     context = context or rclpy.get_default_context()
-    never = Future()
     try:
         while context.ok():
-            executor.spin_until_future_complete(never, timeout_sec=slice_sec)
+            executor.spin_until_future_complete(Future(), timeout_sec=slice_sec)
     except ExternalShutdownException:
         pass                                   # the shutdown this waits for
     except RCLError:
