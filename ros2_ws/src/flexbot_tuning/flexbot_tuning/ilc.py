@@ -316,7 +316,9 @@ class ILC:
             raise ValueError(f'an iteration needs more than {padlen} samples for the Q filter, '
                              f'got {self.n}')
         self.u = self.u0.copy()
-        self._tested = []            # (norm, u) of each tested iteration
+        # (norm, u) of the best tested iteration only: a list of every tested u (one copy of n
+        # samples per iteration, 194 kB a joint per square iteration) was kept for best_u alone
+        self._best = None
 
     @property
     def iteration(self) -> int:
@@ -325,9 +327,9 @@ class ILC:
 
     @property
     def best_u(self) -> np.ndarray:
-        if not self._tested:
+        if self._best is None:
             return self.u0.copy()
-        return min(self._tested, key=lambda t: t[0])[1].copy()
+        return self._best[1].copy()
 
     def update(self, e) -> IlcStep:
         """Take the motor error ``e`` [rad] of the iteration run with :attr:`u`; learn the next."""
@@ -337,7 +339,8 @@ class ILC:
         j = self.iteration
         norm = float(np.linalg.norm(e))
         self.error_norms.append(norm)
-        self._tested.append((norm, self.u.copy()))
+        if self._best is None or norm < self._best[0]:      # the first of equal norms wins
+            self._best = (norm, self.u.copy())
         k = int(self.growth_iterations)
         grew = len(self.error_norms) > k and all(
             self.error_norms[-i] > (1.0 + self.growth_tolerance) * self.error_norms[-i - 1]

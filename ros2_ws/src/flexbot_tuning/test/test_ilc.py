@@ -111,3 +111,34 @@ def test_lead_shifts_the_error_forward():
 def test_bad_input(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_memory_of_an_ilc_does_not_grow_with_its_iterations():
+    """Issue 15 item 5: the shaper's ILC on the square (24,000 samples, three joints) kept a
+    copy of every tested feedforward for best_u; only the best is needed.  The memory an ILC
+    holds after 30 updates is that after 3 (within two feedforwards), and best_u is still the
+    tested u with the smallest error (the first of equal ones)."""
+    import gc
+    import tracemalloc
+    L = LearningOperator(gain=0.5, lead=20)
+    tracemalloc.start()
+    try:
+        held = []
+        for iterations in (3, 30):
+            gc.collect()
+            before = tracemalloc.get_traced_memory()[0]
+            ilc = ILC(Q, L, n=N)
+            us = run(ilc, iterations)
+            del us
+            gc.collect()
+            held.append(tracemalloc.get_traced_memory()[0] - before)
+            del ilc
+    finally:
+        tracemalloc.stop()
+    assert held[1] - held[0] < 2 * N * 8, f'an ILC holds {held} bytes after 3 / 30 updates'
+    ilc = ILC(Q, L, n=N)
+    tested, norms = [], []
+    for e in (R, 0.5 * R, 0.5 * R, 2.0 * R):
+        tested.append(ilc.u.copy())
+        norms.append(ilc.update(e).error_norm)
+    assert np.array_equal(ilc.best_u, tested[1])
