@@ -57,6 +57,21 @@ estimate of its own record (flexbot_tuning.frf.h1_frf) kept inside the block's f
 band, which is read back from the record's excitation (the envelope and instantaneous frequency
 of its analytic signal), so a recorded run gives the same bands.
 
+**The wrist's sweep**: a block's torque is capped at the excursion of the free inertia at its
+lowest frequency (plan_blocks), so a block of J5 or J6 spanning 2.7-11.6 Hz of a 60 s sweep gets
+0.077 / 0.015 N m, below FRICTION_MARGIN x their nominal Coulomb friction (0.137 / 0.058 N m),
+and no point of the eq 3.17 fit band (1-8 Hz) is clear of friction.  Where the standard blocks
+leave the fit band so (J5, J6; not J4, whose second block clears it from 3.2 Hz),
+:func:`wrist_edges` moves the start of the block in which the torque could clear it to the
+lowest frequency where the cap with WRIST_EXCURSION (0.1 rad, half the servo's abort; at most
+half the posture's distance to the joint limits) reaches WRIST_HEADROOM x FRICTION_MARGIN x the
+friction, and gives that block this bound (the first block is split instead).  The sweep keeps
+its band, rate and total duration; J1-J4's blocks are unchanged.  The cap is the steady
+excursion; the fade's velocity offset adds a drift that the joint's damping and friction stop:
+the nominal free inertia with its nominal damping and friction, integrated sample by sample,
+reaches 0.10 rad in that block (test_identification), frictionless it would drift to about
+0.5 rad (J4's standard second block: 0.055 / 0.20 rad).
+
 **Sine by sine, torque per frequency**: one servo iteration per tone; each tone starts in
 sine phase (flexbot_control.excitation.sine_by_sine), so a joint without position feedback (J1
 and J4-J6 in Table 2.1) gets a mean velocity A / (J w) at the start that it integrates into a
@@ -153,7 +168,7 @@ __all__ = ['JOINT_NAMES', 'METHODS', 'DEFAULT_AMPLITUDE', 'STEP_AMPLITUDE', 'Spe
            'estimate_frf', 'fit_response', 'analyse_step', 'identify', 'step_points',
            'step_result', 'imu_step', 'STEP_SOURCES',
            'imu_direction', 'imu_load', 'ImuLoad', 'imu_on_grid', 'check_record', 'default_posture', 'tone_excursion',
-           'tone_amplitude', 'DECOUPLED_Q3']
+           'tone_amplitude', 'DECOUPLED_Q3', 'sweep_cap', 'wrist_edges']
 
 JOINT_NAMES = tuple(f'joint_{i}' for i in range(1, 7))
 METHODS = ('sweep', 'sine_by_sine', 'step')
@@ -184,6 +199,13 @@ T_BELOW = 0.8                      # transmissibility fitted below 0.8 x the ant
 # amplitude V = A / (J w), a phase of atan(4 F_c / (pi A)) against the inertia line, within the
 # validity's 10 deg for A >= 4 / (pi tan 10 deg) F_c = 7.2 F_c
 FRICTION_MARGIN = 4.0 / (math.pi * math.tan(math.radians(10.0)))
+# The wrist's sweep block that starts where the torque clears the friction (plan_blocks,
+# module docstring: the wrist's sweep): WRIST_HEADROOM x FRICTION_MARGIN x the nominal Coulomb
+# friction (the friction's phase 5 deg at the nominal friction, 10 deg at twice it: friction is
+# the least certain nominal parameter), excursion bound WRIST_EXCURSION (the tones' bound, half
+# the servo's 0.2 rad abort; at most half the posture's distance to the joint's limits)
+WRIST_HEADROOM = 2.0
+WRIST_EXCURSION = TONE_EXCURSION
 
 
 def default_frequencies(f_start=1.5, f_end=40.0, count=24):
@@ -222,6 +244,7 @@ class Spec:
     fade: float = DEFAULT_FADE
     upper: float | None = None          # the joint's upper position limit [rad] (the step)
     ilc_iterations: int = 0             # the step's ILC iterations (0: the plain step)
+    lower: float | None = None          # the joint's lower position limit [rad] (the sweep)
 
     @property
     def j(self) -> int:
@@ -317,7 +340,7 @@ def make_spec(goal: dict, params, dt: float, block_duration: float = DEFAULT_BLO
     if method == 'step' and not (lo[j] <= q[j] + amp <= hi[j] or lo[j] <= q[j] - amp <= hi[j]):
         raise ValueError(f'a {amp:g} rad step of {joint} from {q[j]:g} rad leaves its limits')
     return Spec(joint, method, amp, f0, f1, duration, freqs, dwell, settle, q, name,
-                float(block_duration), float(fade), float(hi[j]), ilc)
+                float(block_duration), float(fade), float(hi[j]), ilc, float(lo[j]))
 
 
 # --------------------------------------------------------------------------------- the blocks
@@ -388,9 +411,83 @@ def tone_amplitude(amplitude, f, duration, inertia, N, damping=0.0, friction=0.0
     return lo
 
 
+def sweep_cap(f, bound, inertia, N, kp=0.0, kv=0.0):
+    """The largest sweep torque [N m, motor side] whose excursion A / |J (j w)^2 + K_v j w +
+    K_v K_p| at ``f`` [Hz] in the joint's own loop (free inertia for K_p = K_v = 0) stays within
+    ``bound`` [rad] on the load side (plan_blocks)."""
+    w = 2 * math.pi * f
+    return bound * N * abs(complex(kv * kp - inertia * w ** 2, kv * w))
+
+
+def _block_start(edge, rate, fade):
+    """(f [Hz] where a sweep block whose analysed part starts at ``edge`` begins, its fade [s]):
+    the fade lasts at least 3 periods of the block's lowest frequency, then 1 s of margin."""
+    fd = max(fade, 3.0 / float(edge))
+    return float(edge * math.exp(-rate * (fd + DEFAULT_MARGIN))), fd
+
+
+def wrist_edges(spec: Spec, edges, rate, inertia, N, friction, band, max_excursion=0.05,
+                kp=0.0, kv=0.0):
+    """The wrist's sweep blocks (module docstring: the wrist's sweep): (edges, bounds [rad]
+    per block).  For eq 3.17 (J4-J6) whose standard blocks ``edges`` give no block with a
+    torque of FRICTION_MARGIN x ``friction`` (the nominal Coulomb friction, motor side) starting
+    inside ``band`` (the fit band), the block edge is placed at the lowest frequency e where the
+    cap with WRIST_EXCURSION (and half the posture's distance to the joint's limits) reaches
+    WRIST_HEADROOM x FRICTION_MARGIN x friction: the block that contained e now starts there
+    (or, the first block, is split there) and gets that bound.  Otherwise (J1-J3, J4, a goal
+    torque below that, no such e below the band's end) the edges and ``max_excursion`` stand."""
+    edges = [float(e) for e in edges]
+    n = len(edges) - 1
+    bounds = [float(max_excursion)] * n
+    need = FRICTION_MARGIN * float(friction)
+    target = WRIST_HEADROOM * need
+    if spec.j in FLEXIBLE or band is None:
+        return edges, bounds
+    try:
+        b_lo, b_hi = (float(x) for x in band)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'the eq 3.17 fit band must be two frequencies [Hz], got {band!r}') \
+            from exc
+    if not (math.isfinite(b_lo) and math.isfinite(b_hi) and 0 <= b_lo < b_hi):
+        raise ValueError(f'the eq 3.17 fit band must be 0 <= f_lo < f_hi [Hz], got {band!r}')
+    if friction <= 0 or spec.amplitude < target:
+        return edges, bounds
+    if any(min(spec.amplitude, sweep_cap(_block_start(edges[i], rate, spec.fade)[0],
+                                         max_excursion, inertia, N, kp, kv)) >= need
+           and edges[i] < b_hi for i in range(n)):
+        return edges, bounds
+    q = float(spec.posture[spec.j])
+    room = [q - spec.lower if spec.lower is not None else math.inf,
+            spec.upper - q if spec.upper is not None else math.inf]
+    bound = min(WRIST_EXCURSION, 0.5 * min(room))
+
+    def clear(e):
+        return sweep_cap(_block_start(e, rate, spec.fade)[0], bound, inertia, N, kp, kv) >= target
+
+    lo, hi = edges[0], min(b_hi, edges[-1])
+    if bound <= 0 or not clear(hi):
+        return edges, bounds
+    if clear(lo):
+        bounds[0] = bound
+        return edges, bounds
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if clear(mid) else (mid, hi)
+    e = hi
+    i = max(k for k in range(n) if edges[k] < e)
+    if i == 0:
+        edges.insert(1, e)
+        bounds.insert(1, bound)
+    else:
+        edges[i] = e
+        bounds[i] = bound
+    return edges, bounds
+
+
 def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | None = None,
                 max_excursion: float = 0.05, damping: float = 0.0, friction: float = 0.0,
-                tone_bound: float = TONE_EXCURSION, kp: float = 0.0, kv: float = 0.0) -> list:
+                tone_bound: float = TONE_EXCURSION, kp: float = 0.0, kv: float = 0.0,
+                band=None) -> list:
     """The servo iterations of the experiment (module docstring: sweep in blocks; sine by sine:
     one iteration per frequency; step: one iteration).  A sweep block's fade lasts at least 3
     periods of its lowest frequency (a sine switched on abruptly leaves a velocity offset
@@ -402,7 +499,8 @@ def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | 
     load side (the loop holds J2 and J3 at the low end, where the free-inertia bound would leave
     them a torque below their Coulomb friction), and a tone's amplitude so that its
     :func:`tone_excursion` (with the motor-side ``damping`` and Coulomb ``friction`` of the
-    nominal model) stays below ``tone_bound`` rad."""
+    nominal model) stays below ``tone_bound`` rad.  J4-J6 with ``friction`` and ``band`` (the
+    eq 3.17 fit band): :func:`wrist_edges` (module docstring, the wrist's sweep)."""
     q = [float(x) for x in spec.posture]
     base = {'joint': spec.joint, 'amplitude': spec.amplitude, 'posture': q}
     if spec.method == 'step':
@@ -426,17 +524,20 @@ def plan_blocks(spec: Spec, dt: float, inertia: float | None = None, N: float | 
     rate = math.log(spec.f_end / spec.f_start) / spec.duration      # ln(f) per second
     n = max(1, int(math.ceil(spec.duration / spec.block_duration - 1e-9)))
     edges = spec.f_start * np.exp(rate * spec.duration * np.arange(n + 1) / n)
+    bounds = [max_excursion] * n
+    if inertia is not None and N is not None:
+        edges, bounds = wrist_edges(spec, edges, rate, inertia, N, friction, band,
+                                    max_excursion, kp, kv)
+    n = len(edges) - 1
     out = []
     for i in range(n):
-        fade = max(spec.fade, 3.0 / float(edges[i]))
+        fa, fade = _block_start(edges[i], rate, spec.fade)
         ext = fade + DEFAULT_MARGIN
-        fa = float(edges[i] * math.exp(-rate * ext))
         fb = float(min(edges[i + 1] * math.exp(rate * ext), 0.45 / dt))
         dur = math.log(fb / fa) / rate
         amp = spec.amplitude
         if inertia is not None and N is not None:
-            w = 2 * math.pi * fa
-            amp = min(amp, max_excursion * N * abs(complex(kv * kp - inertia * w ** 2, kv * w)))
+            amp = min(amp, sweep_cap(fa, bounds[i], inertia, N, kp, kv))
         ex = dict(base, type='sweep', f_start=fa, f_end=fb, duration=dur, logarithmic=True,
                   fade=fade, amplitude=float(amp))
         out.append(Block(i + 1, n, ex, None, float(edges[i + 1]), dur))
@@ -928,8 +1029,9 @@ def fit_response(est: FrfEstimate, j, N, band=None, min_coherence=MIN_COHERENCE,
         if np.count_nonzero(clear & inside & (w > 0)) >= 2:
             w = np.where(clear, w, 0.0)
         if np.any(clear & (f >= b[0])):
-            # otherwise (every point of the band below the margin: J5, J6 with the sweep's
-            # excursion cap) the fit keeps them, and the scan starts at the first clear point
+            # otherwise (every point of the band below the margin: a wrist sweep whose plan
+            # could not clear the friction there, wrist_edges) the fit keeps them, and the
+            # scan starts at the first clear point
             valid_from = float(f[clear & (f >= b[0])][0])
     fit = fitting.fit_damped_inertia(f, np.where(good, G, 1.0), band=b, weights=w,
                                      valid_from=valid_from)

@@ -221,7 +221,8 @@ class IdentifierNode(Node):
             blocks = idf.plan_blocks(spec, self.dt, tm.reduced_inertia, tm.N,
                                      damping=damping, friction=friction,
                                      tone_bound=cfg['tone_bound'],
-                                     kp=float(g['kp'][spec.j]), kv=float(g['kv'][spec.j]))
+                                     kp=float(g['kp'][spec.j]), kv=float(g['kv'][spec.j]),
+                                     band=cfg['inertia_band'])
             if goal.plot_dir:
                 os.makedirs(goal.plot_dir, exist_ok=True)
         except (ValueError, OSError) as exc:

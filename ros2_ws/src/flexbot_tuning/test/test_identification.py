@@ -184,6 +184,82 @@ def test_sweep_cap_counts_the_joint_loop(params):
             assert free < s.amplitude and ex['amplitude'] == s.amplitude
 
 
+def _losses(params, j):
+    """The node's nominal motor-side damping and Coulomb friction of joint j (identifier_node
+    _free_losses) and the friction's smoothing speed, motor side."""
+    N = float(params.gear_ratio[j])
+    kv = float(identification_gains(j)['kv'][j])
+    D = float(params.motor_damping[j]) + float(params.load_damping[j]) / N ** 2 + kv
+    Fc = float(params.motor_coulomb[j]) + float(params.load_coulomb[j]) / N
+    return D, Fc, N * float(params.coulomb_velocity[j])
+
+
+def free_inertia_block(ex, J, N, D, Fc, vs):
+    """Max load-side excursion [rad] of J dv/dt = u - D v - Fc tanh(v / vs) from rest under a
+    planned sweep block's torque u (the servo's period)."""
+    u = sine_sweep(ex['f_start'], ex['f_end'], ex['amplitude'], ex['duration'], DT,
+                   'logarithmic', fade=ex['fade']).u
+    v = x = xmax = 0.0
+    for uk in u.tolist():
+        v += (uk - D * v - Fc * math.tanh(v / vs)) / J * DT
+        x += v * DT
+        xmax = max(xmax, abs(x))
+    return xmax / N
+
+
+def test_wrist_sweep_clears_friction_in_the_fit_band(params):
+    """J5, J6 (60 s sweep): the standard blocks cap 2.7-11.6 Hz to 0.077 / 0.015 N m, below
+    FRICTION_MARGIN x the nominal friction, so no point of the 1-8 Hz fit band is clear of it.
+    The wrist's plan starts a block inside the band with WRIST_HEADROOM x that torque, whose
+    predicted excursion (the nominal free inertia with its damping and friction, sample by
+    sample) stays near WRIST_EXCURSION, half the servo's 0.2 rad abort; the sweep keeps its
+    band and block count."""
+    for j in (4, 5):
+        s = idf.make_spec({'joint': f'joint_{j + 1}', 'duration': 60.0}, params, DT)
+        tm = two_mass_parameters(params, j, s.posture)
+        D, Fc, vs = _losses(params, j)
+        blocks = idf.plan_blocks(s, DT, tm.reduced_inertia, tm.N, damping=D, friction=Fc,
+                                 band=idf.INERTIA_BAND)
+        assert len(blocks) == len(idf.plan_blocks(s, DT)) == 4
+        assert blocks[-1].f_report == pytest.approx(s.f_end)
+        starts = [s.f_start] + [b.f_report for b in blocks[:-1]]     # analysed part's start
+        clear = [i for i, b in enumerate(blocks)
+                 if b.excitation['amplitude'] >= idf.FRICTION_MARGIN * Fc]
+        assert clear, j
+        i = clear[0]
+        assert starts[i] < idf.INERTIA_BAND[1] - 1.0, (j, starts[i])
+        ex = blocks[i].excitation
+        assert ex['amplitude'] >= idf.WRIST_HEADROOM * idf.FRICTION_MARGIN * Fc * (1 - 1e-9)
+        assert ex['amplitude'] <= idf.sweep_cap(ex['f_start'], idf.WRIST_EXCURSION,
+                                                tm.reduced_inertia, tm.N) * (1 + 1e-9)
+        for b in blocks:
+            e = free_inertia_block(b.excitation, tm.reduced_inertia, tm.N, D, Fc, vs)
+            assert e < 1.1 * idf.WRIST_EXCURSION, (j, b.index, e)
+
+
+@pytest.mark.parametrize('band', [(8.0,), (8.0, 1.0), (1.0, float('nan')), ('a', 8.0)])
+def test_wrist_plan_refuses_a_bad_fit_band(params, band):
+    s = idf.make_spec({'joint': 'joint_5', 'duration': 60.0}, params, DT)
+    tm = two_mass_parameters(params, 4, s.posture)
+    with pytest.raises(ValueError, match='fit band'):
+        idf.plan_blocks(s, DT, tm.reduced_inertia, tm.N, friction=0.019, band=band)
+
+
+def test_wrist_rule_leaves_j1_to_j4_alone(params):
+    """J1-J3 (eq 2.7) and J4 (whose standard second block clears the friction from 3.2 Hz):
+    the same blocks with and without the friction and the fit band."""
+    for j in range(4):
+        s = idf.make_spec({'joint': f'joint_{j + 1}', 'duration': 60.0}, params, DT)
+        tm = two_mass_parameters(params, j, s.posture)
+        g = identification_gains(j)
+        D, Fc, _ = _losses(params, j)
+        plain = idf.plan_blocks(s, DT, tm.reduced_inertia, tm.N, kp=g['kp'][j], kv=g['kv'][j])
+        wrist = idf.plan_blocks(s, DT, tm.reduced_inertia, tm.N, damping=D, friction=Fc,
+                                kp=g['kp'][j], kv=g['kv'][j], band=idf.INERTIA_BAND)
+        assert [b.excitation for b in wrist] == [b.excitation for b in plain], j
+        assert [b.f_report for b in wrist] == [b.f_report for b in plain], j
+
+
 def test_sweep_estimate_recovers_eq_2_7(params):
     tm, g, num, den = loop(params)
     s = idf.make_spec({'joint': 'joint_1', 'f_start': 2.0, 'f_end': 40.0, 'duration': 90.0},
