@@ -74,7 +74,7 @@ def jobs():
               '{domain}'],
         quick=['--iterations', '22'], source='sec 3.7 vs Optuna TPE, CMA-ES, Nelder-Mead, SPSA',
         result=None)
-    for k in (4, 1, 6):
+    for k in (4, 1, 2, 3, 5, 6):          # issue 13 item 4: all six joints, J4 first
         j[f'table_4_1_j{k}'] = dict(
             argv=['ros2', 'run', 'flexbot_tuning', 'dob_range', '--joint', f'joint_{k}',
                   '--workers', '1', '--out', '{dir}/table_4_1.png', '--json',
