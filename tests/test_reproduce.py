@@ -100,7 +100,7 @@ def test_bad_options_are_refused_and_change_nothing(tmp_path, ros_env):
 def test_list_names_every_table_with_its_quick_options(ros_env):
     r = _run(['--list'], ros_env, 60)
     assert r.returncode == 0, r.stderr
-    for name in ['identification_j1', 'table_3_1_j6', 'compare_tuners_j1', 'table_4_1_j4',
-                 'stable_ranges_j1', 'shaping']:
+    for name in ['identification_j1', 'table_3_1_j6', 'compare_tuners_j1', 'shaping',
+                 'stable_ranges_j1'] + [f'table_4_1_j{k}' for k in range(1, 7)]:
         assert name in r.stdout
-    assert r.stdout.count('--quick adds:') == 23
+    assert r.stdout.count('--quick adds:') == 26
