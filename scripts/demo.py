@@ -120,7 +120,13 @@ class Graph:
     def __init__(self):
         import rclpy
         from rclpy.executors import MultiThreadedExecutor
-        rclpy.init()
+        from rclpy.signals import SignalHandlerOptions
+        # Ctrl-C stays Python's: a KeyboardInterrupt in the main thread, with the context still
+        # up so the running goal can be cancelled (main's except). With rclpy's SIGINT handler
+        # the context went down first (no cancel could be sent), and twice in CI the
+        # KeyboardInterrupt never came: both demos waited for a result that could no longer
+        # arrive. rclpy keeps SIGTERM.
+        rclpy.init(signal_handler_options=SignalHandlerOptions.SIGTERM)
         self.rclpy = rclpy
         self.node = rclpy.create_node('flexbot_demo')
         self.executor = MultiThreadedExecutor(num_threads=2)
@@ -159,11 +165,9 @@ class Graph:
             goal, feedback_callback=lambda m: progress(m.feedback)), 60.0, name)
         if not handle.accepted:
             raise RuntimeError(f'{name} rejected the goal')
-        self.active_goal = handle
-        try:
-            res = self.wait(handle.get_result_async(), timeout, name)
-        finally:
-            self.active_goal = None
+        self.active_goal = handle        # cleared only when its result came: a Ctrl-C (or a
+        res = self.wait(handle.get_result_async(), timeout, name)   # timeout) leaves it to
+        self.active_goal = None          # cancel_active
         return res.result
 
     def cancel_active(self):

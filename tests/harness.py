@@ -140,6 +140,14 @@ class InProcessGraph:
         self.context.try_shutdown()
 
 
+def sigint_as_from_a_terminal():
+    """A ``preexec_fn``: SIGINT back to its default in the child, so Python there turns Ctrl-C
+    into KeyboardInterrupt as it does for a command typed at a terminal.  A suite started as a
+    background job of a non-interactive shell inherits SIGINT ignored (and passes it on through
+    exec): the demo then never saw the tests' Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class ProcessGroup:
     """Processes started in their own sessions, all killed (with their children) on stop()."""
 
@@ -153,7 +161,8 @@ class ProcessGroup:
         log_path = os.path.join(self.log_dir, f'{name}-{len(self.procs)}.log')
         log = open(log_path, 'wb')
         proc = subprocess.Popen(argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=sigint_as_from_a_terminal)
         proc.log_path = log_path
         proc.log_file = log
         self.procs.append(proc)

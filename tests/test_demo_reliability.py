@@ -11,7 +11,7 @@ import subprocess
 import sys
 import time
 
-from harness import domain_range, allocate_domain_id, wait_for
+from harness import allocate_domain_id, domain_range, sigint_as_from_a_terminal, wait_for
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), '..'))
 
@@ -22,7 +22,7 @@ def _start(out, domain, log_path, env):
                              '--quick', '--skip', 'dob', '--out', str(out), '--domain',
                              str(domain)], cwd=ROOT, env=env, stdout=log,
                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True), log
+                            start_new_session=True, preexec_fn=sigint_as_from_a_terminal), log
 
 
 def _text(path):
