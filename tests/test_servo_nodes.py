@@ -25,6 +25,11 @@ def servo_graph(processes, graph):
         if not c.wait_for_service(timeout_sec=60.0):
             raise AssertionError(f'servo/{name} did not appear:\n' + processes.output(servo)
                                  + processes.output(sim))
+    # the first answers right after discovery can be lost (the server not yet matched with
+    # the client's response reader: harness.InProcessGraph.call); an idempotent get_gains,
+    # repeated until one is answered, settles the matching before the tests' own requests
+    # (CI: a test's first get_gains unanswered for 10 s)
+    graph.call(clients['get_gains'], GetGains.Request(), timeout=30.0, retry_every=2.0)
     return graph, clients
 
 
