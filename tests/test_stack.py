@@ -201,6 +201,13 @@ def test_cpu_affinity_parameter_pins_or_refuses(ros_env):
       'sim:mode:=fast'], "mode must be 'lockstep' or 'realtime'"),
     (['ros2', 'run', 'flexbot_control', 'stack', '--no-recorder', '--ros-args', '-p',
       'sim:coupled_slice:=0.0'], 'coupled_slice must be in (0, 1]'),
+    # a parameter of the wrong type (rclpy's own exception), one outside its range
+    (['ros2', 'run', 'flexbot_control', 'servo', '--ros-args', '-p', 'rate:=fast'],
+     "Trying to set parameter 'rate' to 'fast'"),
+    (['ros2', 'run', 'flexbot_tuning', 'tuner', '--ros-args', '-p', 'call_timeout:=-1.0'],
+     'call_timeout out of range'),
+    (['ros2', 'run', 'flexbot_tuning', 'tuner', '--ros-args', '-p', 'scaling:=newton'],
+     'scaling must be one of'),
 ])
 def test_a_bad_start_parameter_exits_2_saying_which(processes, argv, says):
     proc = processes.start(argv)

@@ -39,7 +39,7 @@ from flexbot_runtime.codecs import CodecError, JointStateCodec, MotorCommandCode
 from flexbot_runtime.qos import ENCODER_QOS, STREAM_QOS
 from flexbot_runtime.sample_publisher import SamplePublisher
 from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
-                                  quiet_at_shutdown, spin_until_shutdown)
+                                  quiet_at_shutdown, spin_until_shutdown, start_or_exit_code)
 
 
 def _desc(text, **kw):
@@ -734,28 +734,20 @@ def spin_loop_process(loop_nodes, supervisor, ready_message=None, side_nodes=(),
 
 def main(args=None):
     rclpy.init(args=args)
-    loop = None
-    try:
-        loop = ServoLoop()
-        supervisor = ServoSupervisor(loop)
-    except Exception as exc:  # noqa: BLE001 - sorted below
-        # SIGTERM or Ctrl-C while starting shuts the context down: exit 0, as stack does;
-        # a bad parameter: say which, exit 2
-        stopped = not rclpy.ok()
-        if stopped:
-            rclpy.logging.get_logger('servo').info('shut down while starting: exiting')
-        elif isinstance(exc, ValueError):
-            rclpy.logging.get_logger('servo').fatal(f'cannot start: {exc}')
-        if loop is not None:
-            loop.destroy_node()
-        rclpy.try_shutdown()
-        if stopped or isinstance(exc, ValueError):
-            return 0 if stopped else 2
-        raise
+
+    def build(built):
+        built.append(ServoLoop())
+        built.append(ServoSupervisor(built[0]))
+        return built
+    # SIGTERM or Ctrl-C while starting: exit 0, as stack does; a bad parameter: say which, 2
+    nodes, code = start_or_exit_code(build, 'servo')
+    from flexbot_runtime.orphans import end_despite_stuck_callbacks
+    if nodes is None:
+        return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('servo'))
+    loop, supervisor = nodes
     code = spin_loop_process([loop], supervisor)
     # a run_iteration still waiting for the sim (gone, or cut off by SIGTERM) must not keep
     # the process alive for its timeout (as in stack)
-    from flexbot_runtime.orphans import end_despite_stuck_callbacks
     return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('servo'))
 
 

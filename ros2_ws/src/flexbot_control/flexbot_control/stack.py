@@ -23,7 +23,7 @@ import rclpy
 
 from flexbot_control.servo_node import ServoLoop, ServoSupervisor, spin_loop_process
 from flexbot_runtime.components import ComponentNotFound, load_component
-from flexbot_runtime.spinning import sigint_without_keyboard_interrupt
+from flexbot_runtime.spinning import sigint_without_keyboard_interrupt, start_or_exit_code
 
 # the simulator, loaded by its registered name (flexbot_runtime.components): flexbot_control
 # does not depend on flexbot_sim, and the servo runs where no simulator is installed
@@ -121,35 +121,32 @@ def main(args=None):
     # Ctrl-C shuts down without a KeyboardInterrupt inside a sample (or a record write)
     sigint_without_keyboard_interrupt()
     rclpy.init(args=args)
-    built = []
-    try:
+
+    def build(built):
         nodes, supervisor = build_stack(with_recorder=not opts.no_recorder,
                                         record=opts.record, coupling=opts.coupling, built=built)
         side = []
         for name in (TUNING_COMPONENTS if opts.with_tuning else ()):
             side.append(load_component(name)())
             built.append(side[-1])
-    except ComponentNotFound as exc:            # a component not installed: say so, exit 2
-        hint = ('The stack composes the simulator with the servo; without it run the servo '
-                'alone: ros2 run flexbot_control servo' if SIM_COMPONENT in str(exc) else
-                '--with-tuning composes the flexbot_tuning nodes: build flexbot_tuning or run '
-                'the stack without --with-tuning')
-        rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}. {hint}')
-        return _abandon_start(built, 2)
-    except Exception as exc:  # noqa: BLE001 - sorted below
-        if not rclpy.ok():
-            # SIGTERM or Ctrl-C while the nodes were being built (a demo killed as its stack
-            # starts: the parent-death signal of flexbot_runtime.orphans): the context is shut
-            # down and the next node cannot be created. Not an error; the nodes made so far
-            # are destroyed (the recorder finishes its record) and the process ends.
-            rclpy.logging.get_logger('stack').info(
-                f'shut down while starting ({len(built)} of the nodes built): exiting')
-            return _abandon_start(built, 0)
-        if isinstance(exc, ValueError):         # a bad parameter: say which, exit 2
-            rclpy.logging.get_logger('stack').fatal(f'cannot start: {exc}')
-            return _abandon_start(built, 2)
-        _abandon_start(built, 1, exit_now=False)
-        raise
+        return nodes, supervisor, side
+
+    def not_installed(exc):                  # a component not installed: say so, exit 2
+        if not isinstance(exc, ComponentNotFound):
+            return None
+        return f'{exc}. ' + (
+            'The stack composes the simulator with the servo; without it run the servo '
+            'alone: ros2 run flexbot_control servo' if SIM_COMPONENT in str(exc) else
+            '--with-tuning composes the flexbot_tuning nodes: build flexbot_tuning or run '
+            'the stack without --with-tuning')
+    # SIGTERM or Ctrl-C while the nodes are built (a demo killed as its stack starts): the
+    # nodes made so far are destroyed (the recorder finishes its record), exit 0; a bad
+    # parameter: exit 2 (flexbot_runtime.spinning.start_or_exit_code)
+    started, code = start_or_exit_code(build, 'stack', running=not_installed)
+    from flexbot_runtime.orphans import end_despite_stuck_callbacks
+    if started is None:
+        return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('stack'))
+    nodes, supervisor, side = started
     direct = opts.coupling == 'direct'
     code = spin_loop_process(
         nodes, supervisor,
@@ -160,23 +157,6 @@ def main(args=None):
         side_nodes=side, per_sample_topics=not direct)
     # nodes destroyed, record finished: a callback still waiting (a run_iteration or a goal
     # cut off by SIGTERM) must not keep the process, an orphan, alive for its timeout
-    from flexbot_runtime.orphans import end_despite_stuck_callbacks
-    return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('stack'))
-
-
-def _abandon_start(built, code, exit_now=True):
-    """Destroy the nodes a cut-off start made (newest first; the recorder finishes its
-    record), shut rclpy down, and return ``code`` unless a thread of theirs hangs
-    (flexbot_runtime.orphans.end_despite_stuck_callbacks then exits with it)."""
-    for node in reversed(built):
-        try:
-            node.destroy_node()
-        except Exception:  # noqa: BLE001 - shutting down
-            pass
-    rclpy.try_shutdown()
-    if not exit_now:
-        return code
-    from flexbot_runtime.orphans import end_despite_stuck_callbacks
     return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('stack'))
 
 

@@ -29,6 +29,49 @@ def sigint_without_keyboard_interrupt():
     signal.signal(signal.SIGINT, _shutdown_only)
 
 
+def start_or_exit_code(build, name, built=None, running=None):
+    """Build a process's nodes, sorting out a start that cannot go on. ``build(built)`` makes
+    the nodes, appending each to ``built`` the moment it exists, and returns what the caller
+    spins. Returns ``(result, None)``, or ``(None, code)`` once the nodes in ``built`` are
+    destroyed (newest first: a recorder finishes its record) and rclpy is shut down:
+
+    * 0 when the context is down (SIGTERM or Ctrl-C while starting: a demo killed as its stack
+      starts, the parent-death signal of flexbot_runtime.orphans; the next node cannot be made
+      on the shut-down context). Not an error: one INFO line;
+    * 2 for a ValueError (a bad parameter) or rclpy's ParameterException (a parameter of the
+      wrong type, or outside its descriptor's range): one FATAL line saying which;
+    * anything else is re-raised after the same clean-up.
+
+    One policy for the sim, servo, stack and supervision processes. ``running`` (optional,
+    ``exc -> message or None``) lets a caller name a failure of its own as a FATAL exit 2."""
+    from rclpy.exceptions import ParameterException
+    built = [] if built is None else built
+    logger = rclpy.logging.get_logger(name)
+    try:
+        return build(built), None
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - sorted here
+        code = None
+        own = running(exc) if running is not None else None
+        if own:
+            logger.fatal(f'cannot start: {own}')
+            code = 2
+        elif not rclpy.ok() or isinstance(exc, KeyboardInterrupt):
+            logger.info(f'shut down while starting ({len(built)} node(s) built): exiting')
+            code = 0
+        elif isinstance(exc, (ValueError, ParameterException)):
+            logger.fatal(f'cannot start: {exc}')   # e.g. `-p rate:=fast`: the type, which
+            code = 2
+        for node in reversed(built):
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - shutting down
+                pass
+        rclpy.try_shutdown()
+        if code is None:
+            raise
+        return None, code
+
+
 def spin_until_shutdown(executor, context=None, slice_sec=0.5):
     """Spin ``executor`` until ``context`` shuts down (Ctrl-C, SIGTERM, rclpy.shutdown).
 
@@ -147,35 +190,33 @@ def run_supervision_node(make_node, name, ready_message=None, args=None, num_thr
     services on the others) until Ctrl-C or SIGTERM, everything torn down. A ValueError from
     the node's constructor (a bad parameter) is one FATAL line and exit code 2. Returns the exit
     code."""
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from flexbot_runtime.orphans import end_despite_stuck_callbacks
     rclpy.init(args=args)
-    node = executor = None
-    code = 0
+
+    def build(built):
+        built.append(make_node())
+        return built[-1]
+    node, code = start_or_exit_code(build, name)
+    if node is None:
+        return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger(name))
+    executor = None
     try:
-        node = make_node()
         executor = MultiThreadedExecutor(num_threads=num_threads)
         executor.add_node(node)
         if ready_message:
             node.get_logger().info(ready_message)
         executor.spin()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:  # noqa: BLE001 - sorted here
-        from rclpy.executors import ExternalShutdownException
-        if isinstance(exc, ExternalShutdownException) or not rclpy.ok():
-            pass          # the shutdown awaited, or SIGTERM while the node was being made
-        elif isinstance(exc, ValueError):     # a bad parameter
-            rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
-            code = 2
-        else:
+    except Exception:  # noqa: BLE001 - a callback racing the shutdown (context invalid)
+        if rclpy.ok():
             raise
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
+        node.destroy_node()
         rclpy.try_shutdown()
     # a goal's callback still waiting for the servo (gone, or cut off by SIGTERM) must not
     # keep the process alive for its timeout (service_timeout, iteration_timeout: minutes)
-    from flexbot_runtime.orphans import end_despite_stuck_callbacks
-    return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger(name))
+    return end_despite_stuck_callbacks(0, logger=rclpy.logging.get_logger(name))

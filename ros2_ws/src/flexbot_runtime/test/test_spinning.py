@@ -97,3 +97,85 @@ def test_spin_until_shutdown_holds_no_callback_per_dispatch():
     finally:
         if ctx.ok():
             rclpy.shutdown(context=ctx)
+
+
+# --- start_or_exit_code: the start policy of every node process ------------------------------
+
+class _Node:
+    def __init__(self, name, order):
+        self.name, self.order = name, order
+
+    def destroy_node(self):
+        self.order.append(self.name)
+
+
+@pytest.fixture
+def rclpy_up():
+    import rclpy
+    rclpy.init()
+    yield rclpy
+    rclpy.try_shutdown()
+
+
+def test_start_returns_what_was_built_and_leaves_rclpy_up(rclpy_up):
+    from flexbot_runtime.spinning import start_or_exit_code
+    order = []
+    result, code = start_or_exit_code(lambda built: built.append(_Node('a', order)) or 'x', 't')
+    assert (result, code) == ('x', None)
+    assert order == [] and rclpy_up.ok()
+
+
+def _build_then(exc, order, shutdown=False):
+    def build(built):
+        built.append(_Node('first', order))
+        built.append(_Node('second', order))
+        if shutdown:
+            import rclpy
+            rclpy.shutdown()                   # what SIGTERM does to the context
+        raise exc
+    return build
+
+
+def test_a_bad_parameter_exits_2_destroying_the_nodes_newest_first(rclpy_up):
+    from flexbot_runtime.spinning import start_or_exit_code
+    order = []
+    assert start_or_exit_code(_build_then(ValueError('rate must be > 0'), order), 't') == \
+        (None, 2)
+    assert order == ['second', 'first']
+    assert not rclpy_up.ok()
+
+
+def test_a_shutdown_while_starting_exits_0_even_when_the_next_node_raises(rclpy_up):
+    from flexbot_runtime.spinning import start_or_exit_code
+    order = []
+    # the next node on a shut-down context raises some error; the shutdown decides: exit 0
+    build = _build_then(RuntimeError('context is not valid'), order, shutdown=True)
+    assert start_or_exit_code(build, 't') == (None, 0)
+    assert order == ['second', 'first']
+
+
+def test_an_unexpected_error_is_raised_after_the_clean_up(rclpy_up):
+    from flexbot_runtime.spinning import start_or_exit_code
+    order = []
+    with pytest.raises(RuntimeError, match='boom'):
+        start_or_exit_code(_build_then(RuntimeError('boom'), order), 't')
+    assert order == ['second', 'first'] and not rclpy_up.ok()
+
+
+def test_a_callers_own_failure_is_a_fatal_exit_2(rclpy_up):
+    from flexbot_runtime.spinning import start_or_exit_code
+    order = []
+    code = start_or_exit_code(_build_then(LookupError('no such component'), order), 't',
+                              running=lambda e: str(e) if isinstance(e, LookupError) else None)
+    assert code == (None, 2) and order == ['second', 'first']
+
+
+def test_a_parameter_of_the_wrong_type_exits_2(rclpy_up):
+    from rclpy.exceptions import InvalidParameterTypeException
+    from rclpy.parameter import Parameter
+
+    from flexbot_runtime.spinning import start_or_exit_code
+    order = []
+    exc = InvalidParameterTypeException(Parameter('rate', value='fast'), 'DOUBLE')
+    assert start_or_exit_code(_build_then(exc, order), 't') == (None, 2)
+    assert order == ['second', 'first']

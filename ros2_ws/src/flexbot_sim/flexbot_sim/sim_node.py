@@ -45,7 +45,7 @@ from flexbot_sim.dynamics import FlexibleJointRobot
 from flexbot_sim.sensors import MotorEncoders, ToolImu
 from flexbot_sim.truth import load_truth_params
 from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,
-                                  quiet_at_shutdown, spin_until_shutdown)
+                                  quiet_at_shutdown, spin_until_shutdown, start_or_exit_code)
 
 __all__ = ['SimNode', 'STREAM_QOS', 'main']     # STREAM_QOS: flexbot_runtime.qos, the contract
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -556,18 +556,14 @@ class SimNode(Node):
 
 def main(args=None):
     rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-    except Exception as exc:  # noqa: BLE001 - sorted here
-        if not rclpy.ok():                      # SIGTERM / Ctrl-C while starting: exit 0
-            rclpy.try_shutdown()
-            return 0
-        if not isinstance(exc, ValueError):
-            raise
-        rclpy.logging.get_logger('sim').fatal(f'cannot start: {exc}')   # a bad parameter
-        rclpy.try_shutdown()
-        return 2
+
+    def build(built):
+        built.append(SimNode())
+        return built[-1]
+    # SIGTERM / Ctrl-C while starting: exit 0; a bad parameter: say which, exit 2
+    node, code = start_or_exit_code(build, 'sim')
+    if node is None:
+        return code
     try:
         executor = make_loop_executor()
         executor.add_node(node)
@@ -578,8 +574,7 @@ def main(args=None):
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
-            node.destroy_node()
+        node.destroy_node()
         rclpy.try_shutdown()
     return 0
 

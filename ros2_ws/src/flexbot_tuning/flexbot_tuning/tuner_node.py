@@ -33,7 +33,7 @@ from flexbot_msgs.action import Tune
 from flexbot_msgs.msg import JointGains
 from flexbot_msgs.srv import (CheckDob, GetGains, InitialGains, RunIteration, SetGains, SetMode,
                               SetTrajectory)
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
@@ -48,7 +48,17 @@ SIGNAL_FIELDS = ('motor_position_ref', 'motor_velocity_ref', 'motor_position',
                  'motor_velocity', 'load_position_ref', 'load_position')
 
 
-def _desc(text, **kw):
+def _desc(text, low=None, high=None, **kw):
+    """A parameter's descriptor; ``low``/``high`` give its range (ints: an integer range), which
+    rclpy enforces on the start's overrides (the process then exits 2 saying which, see
+    flexbot_runtime.spinning.start_or_exit_code) and on every later ``ros2 param set``."""
+    if low is not None:
+        if isinstance(low, int) and isinstance(high, int):
+            kw['integer_range'] = [IntegerRange(from_value=low, to_value=high, step=1)]
+        else:
+            kw['floating_point_range'] = [FloatingPointRange(from_value=float(low),
+                                                             to_value=float(high), step=0.0)]
+        text = f'{text} (range {low} .. {high})'
     return ParameterDescriptor(description=text, **kw)
 
 
@@ -198,39 +208,52 @@ class TunerNode(Node):
         dp('output_dir', 'out/tuning', _desc('directory the plots of each run are written to '
                                              '(created; empty = no plots)'))
         dp('call_timeout', 10.0, _desc('limit on a quick servo request (get/set_gains, '
-                                       'set_trajectory, set_mode), re-sends included [s]'))
+                                       'set_trajectory, set_mode), re-sends included [s]',
+                                       0.1, 3600.0))
         dp('retry_every', 2.0, _desc('re-send an unanswered idempotent servo request after '
-                                     'this long [s] (requests before discovery are lost)'))
-        dp('iteration_timeout', 120.0, _desc('limit on one servo/run_iteration (wall) [s]'))
+                                     'this long [s] (requests before discovery are lost)',
+                                     0.05, 3600.0))
+        dp('iteration_timeout', 120.0, _desc('limit on one servo/run_iteration (wall) [s]',
+                                             1.0, 86400.0))
         dp('servo_wait', 15.0, _desc('how long the servo may be away (restart) before the run '
-                                     'stops with an error [s]'))
+                                     'stops with an error [s]', 0.0, 3600.0))
         dp('params_file', '', _desc('the robot model the barrier and sec 3.6 use; empty = the '
                                     'nominal model (flexbot_description)', read_only=True))
         dp('model_posture', 'home', _desc('posture (parameter file name) of the two-mass '
                                           'models of the barrier (the built-in tasks start '
                                           'there)'))
         dp('barrier_points', 600, _desc('grid points of the eq 3.13 search (refined by a '
-                                        'bounded scalar search around each peak)'))
+                                        'bounded scalar search around each peak)', 20, 100000))
         dp('sample_time', 5e-4, _desc('the servo\'s sample time for the sampled checks [s]',
-                                      read_only=True))
+                                      1e-5, 0.1, read_only=True))
         dp('window', DEFAULT_WINDOW, _desc('N of eq 3.8: iterations in the gradient '
-                                           'estimate\'s window (a goal needs N + 2 iterations)'))
+                                           'estimate\'s window (a goal needs N + 2 '
+                                           'iterations)', 2, 1000))
         dp('max_relative_step', 0.1, _desc('largest relative change of a gain in one ESC '
-                                           'update (check [2] of the step-size tree; 0 = off)'))
+                                           'update (check [2] of the step-size tree; 0 = off)',
+                                           0.0, 1.0))
         dp('outlier_ratio', 5.0, _desc('an ok iteration costing more than this times J(x_1) '
-                                       'is treated as not ok'))
+                                       'is treated as not ok', 1.0, 1e6))
         dp('scaling', 'adaptive', _desc('D_k of eq 3.2: adaptive (amplitude units with a factor '
                                         'that grows while the descent is consistent, '
                                         'flexbot_tuning.esc.AdaptiveScale), amplitude or '
                                         'relative'))
         dp('inner_bandwidth', 50.0, _desc('default velocity-loop bandwidth of '
-                                          'tuning/initial_gains [rad/s]'))
+                                          'tuning/initial_gains [rad/s]', 0.1, 1e4))
         dp('outer_bandwidth', 10.0, _desc('default position-loop bandwidth of '
-                                          'tuning/initial_gains [rad/s]'))
+                                          'tuning/initial_gains [rad/s]', 0.1, 1e4))
         from flexbot_description.params import load_robot_params
         path = str(self.get_parameter('params_file').value) or None
         self.robot = load_robot_params(path)
         self._models = {}
+        from flexbot_tuning.esc import SCALINGS
+        if self.get_parameter('scaling').value not in SCALINGS:        # a bad start: exit 2
+            raise ValueError(f'scaling must be one of {list(SCALINGS)}, not '
+                             f'{self.get_parameter("scaling").value!r}')
+        try:
+            self.robot.posture(str(self.get_parameter('model_posture').value))
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f'model_posture: {exc}') from None
         self.group = ReentrantCallbackGroup()
         gp = self.get_parameter
         self.servo = ServoClient(self, self.group, gp('call_timeout').value,
