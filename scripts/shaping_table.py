@@ -59,7 +59,8 @@ def main():
     from flexbot_description.linearize import two_mass_parameters
     from flexbot_description.model import build_model
     from flexbot_description.params import load_robot_params
-    from flexbot_tuning.shaping import Goal, shape
+    from flexbot_tuning.shaping import (IMU_F_CUT, JOINT_NAMES, Goal, above_cut, load_errors,
+                                        shape)
     from flexbot_tuning.shaping_plots import write_plots
     nom = load_robot_params()
     model = build_model(nom)
@@ -89,6 +90,17 @@ def main():
               f'windows {wins}; transient {out.transient[0]:.4g} -> {out.transient[1]:.4g} '
               f'({100 * (out.transient[1] / out.transient[0] - 1):+.1f} %); {wall:.0f} s wall',
               flush=True)
+        if out.imu_error_before is not None and np.all(np.isfinite(out.imu_error_before)):
+            # per joint: what the IMU shows beside the ground truth above the same cut-off
+            jx = [JOINT_NAMES.index(j) for j in out.joints]
+            n = max(len(out.before.load), len(out.after.load))
+            tb, ta = (np.linalg.norm(above_cut(load_errors(out.desired, r, n)[:, jx],
+                                               port.dt), axis=0)
+                      for r in (out.before, out.after))
+            print('    IMU per joint ' + '; '.join(
+                f'J{j + 1} {ib_:.3g} -> {ia_:.3g} (truth above {IMU_F_CUT:g} Hz {tb_:.3g} -> '
+                f'{ta_:.3g})' for j, ib_, ia_, tb_, ta_ in zip(
+                    jx, out.imu_error_before, out.imu_error_after, tb, ta)))
         if len(out.stops) > 2:
             print('    stops: ' + '; '.join(f'{w[0]:.1f}-{w[1]:.1f} s {w[2]:.3g} -> {w[3]:.3g} '
                                              f'({w[4]:+.0f} %)' for w in out.stops))

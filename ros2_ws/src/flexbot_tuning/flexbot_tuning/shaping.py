@@ -237,8 +237,27 @@ def load_errors(q_desired, run: Run, n=None):
 IMU_F_CUT = 0.5        # Hz: below it the IMU's double integral is not trusted (bias, tilt)
 
 
+def above_cut(x, dt, f_cut=IMU_F_CUT):
+    """x (T, m) above ``f_cut`` with :func:`imu_load_error`'s zero-phase weight
+    1 / (1 + (omega_c / omega)^4), padded at rest with its first and last samples (2 / f_cut s
+    each side: a periodic transform would wrap the start's transient into the end): the part
+    of a load error the IMU's estimate is to be judged against."""
+    x = np.asarray(x, float)
+    if x.ndim != 2 or len(x) < 1 or not np.all(np.isfinite(x)):
+        raise ValueError(f'x must be finite (T, m), got shape {x.shape}')
+    if not (math.isfinite(dt) and dt > 0 and math.isfinite(f_cut) and f_cut > 0):
+        raise ValueError(f'dt and f_cut must be finite and > 0, got {dt}, {f_cut}')
+    n, pad = len(x), int(round(2.0 / (f_cut * dt)))
+    xp = np.concatenate([np.repeat(x[:1], pad, axis=0), x, np.repeat(x[-1:], pad, axis=0)])
+    w = 2 * np.pi * np.fft.rfftfreq(len(xp), dt)
+    with np.errstate(divide='ignore'):
+        weight = np.where(w > 0, 1.0 / (1.0 + (2 * np.pi * f_cut / w) ** 4), 0.0)
+    return np.fft.irfft(np.fft.rfft(xp - x[:1], axis=0) * weight[:, None], n=len(xp),
+                        axis=0)[pad:pad + n]
+
+
 def imu_load_error(model, q, dq, ddq, imu, joints, dt, f_cut=IMU_F_CUT, frame='tool0',
-                   q_tilt=None, passes=3, rest=200):
+                   q_tilt=None, passes=3, rest=200, q_motor=None):
     """The load-side error as the tool IMU shows it: (T, len(joints)) [rad], the error of the
     shaped joints above ``f_cut``.
 
@@ -258,7 +277,17 @@ def imu_load_error(model, q, dq, ddq, imu, joints, dt, f_cut=IMU_F_CUT, frame='t
     (~ 1-15 Hz here) are.  The record must start at rest: the mean of f - R^T (a_p - g) over
     its first ``rest`` samples is taken as the accelerometer's bias (in its own frame, so it
     does not turn into a false error when the tool turns).  Missing samples (NaN rows) are
-    interpolated."""
+    interpolated.
+
+    ``q_motor`` (T, 6): the motor side theta_m / N as the encoders measured it (None: every
+    joint taken on its reference).  The joints not shaped then move as it does in the
+    prediction (their velocity and acceleration its central differences), not as their
+    reference: on the square a wrist that lags its reference (J5 at Table 3.1's initial gains,
+    its motor error above the cut-off 5x J3's) moves the tool about axes parallel to J2's
+    and J3's, and its acceleration was read as their error (J2 / J3 +71 / +39 % on the
+    noise-free specific force of a simulated square).  The shaped joints' motor error above
+    the cut-off, which both ``q_tilt`` and the estimate e contain, is counted once in the
+    posture: q_l = q_s - (e - m), m = (q - q_motor) above f_cut."""
     import pinocchio as pin
     q, dq, ddq = (np.asarray(a, float) for a in (q, dq, ddq))
     qt = q if q_tilt is None else np.asarray(q_tilt, float)
@@ -296,6 +325,20 @@ def imu_load_error(model, q, dq, ddq, imu, joints, dt, f_cut=IMU_F_CUT, frame='t
         return [np.fft.irfft(X * h[:, None], n=len(x), axis=0)[pad:pad + n] for h in integ]
 
     rest = int(min(max(1, rest), n))
+    dq, ddq = dq.copy(), ddq.copy()       # the reference, with the others' measured motion
+    motor_error = np.zeros((n, m))        # the shaped joints' motor error above f_cut
+    if q_motor is not None:
+        qm = np.asarray(q_motor, float)
+        if qm.shape != q.shape or not np.all(np.isfinite(qm)):
+            raise ValueError(f'q_motor must be finite with the shape of q {q.shape}, got '
+                             f'{qm.shape}')
+        others = [j for j in range(q.shape[1]) if j not in list(joints)]
+        dqm = np.gradient(qm, dt, axis=0, edge_order=2)
+        ddqm = np.gradient(dqm, dt, axis=0, edge_order=2)
+        dq[:, others], ddq[:, others] = dqm[:, others], ddqm[:, others]
+        em = q[:, joints] - qm[:, joints]
+        motor_error = integrate(np.gradient(np.gradient(em, dt, axis=0, edge_order=2), dt,
+                                            axis=0, edge_order=2))[1]
     bias = np.zeros(3)
     for k in range(rest):
         pin.forwardKinematics(model, data, qt[k], dq[k], ddq[k])
@@ -307,7 +350,7 @@ def imu_load_error(model, q, dq, ddq, imu, joints, dt, f_cut=IMU_F_CUT, frame='t
     de = np.zeros((n, m))
     ql, dql = qt.copy(), dq.copy()
     for _ in range(max(1, int(passes))):
-        ql[:, joints] = qt[:, joints] - e
+        ql[:, joints] = qt[:, joints] - (e - motor_error)
         dql[:, joints] = dq[:, joints] - de
         ee = np.empty((n, m))
         for k in range(n):
@@ -762,7 +805,8 @@ class Procedure:
         (:func:`imu_load_error`, above IMU_F_CUT) against the desired qd (padded to n samples at
         rest); the posture for its kinematics is the motor's theta_m / N minus the nominal
         deflection tau_l / k_j (k_j of the shaping for the shaped joints, nominal for the
-        others).  NaN (and a note) for a run without IMU samples."""
+        others), and the joints not shaped move as their motors do (``q_motor``).  NaN (and a
+        note) for a run without IMU samples."""
         from flexbot_control.feedforward import load_torques
         nan = np.full(len(joints), np.nan)
         if any(r.imu is None for r in runs):
@@ -778,9 +822,9 @@ class Procedure:
         out = []
         for r in runs:
             try:
-                q_s = _pad(r.motor, n) / self.N - tau / k
+                q_m = _pad(r.motor, n) / self.N
                 e = imu_load_error(self.model, q, dq, ddq, _pad(r.imu, n), joints, self.port.dt,
-                                   q_tilt=q_s)
+                                   q_tilt=q_m - tau / k, q_motor=q_m)
                 out.append(np.linalg.norm(e, axis=0))
             except ValueError as exc:
                 self.notes.append(f'IMU error not estimated: {exc}')

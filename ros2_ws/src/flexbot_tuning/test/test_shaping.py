@@ -276,6 +276,82 @@ def test_the_imu_shows_the_load_error_above_its_cut_off():
         imu_load_error(MODEL, qd, dqd, ddqd, np.full((n, 3), np.nan), [0], DT)
 
 
+def test_above_cut_passes_the_band_and_removes_an_offset():
+    # the reference the IMU's estimate is judged against: weight 1 / (1 + (f_c / f)^4)
+    from flexbot_tuning.shaping import IMU_F_CUT, above_cut
+    t = np.arange(40000) * DT                  # 20 s: whole periods of both sines
+    x = np.column_stack([0.3 + np.sin(2 * np.pi * 10.0 * t), np.sin(2 * np.pi * 0.25 * t)])
+    y = above_cut(x, DT)
+    mid = slice(12000, 28000)                  # away from the padded ends
+    assert np.std(y[mid, 0]) == pytest.approx(np.std(x[mid, 0]), rel=1e-3)
+    assert abs(np.mean(y[mid, 0])) < 1e-3      # the offset is gone
+    assert np.std(y[mid, 1]) == pytest.approx(np.std(x[mid, 1]) / (1 + (IMU_F_CUT / 0.25) ** 4),
+                                              rel=0.05)
+    with pytest.raises(ValueError, match='finite'):
+        above_cut(np.full((10, 2), np.nan), DT)
+
+
+def test_the_imu_reads_j2_j3_on_the_square_with_the_wrist_lagging_its_reference():
+    # the square (J1-J6 all move): every motor trails its reference (a first-order lag; J5's
+    # 60 ms lag gives its motor error above 0.5 Hz ~2.5x J3's, as the sim's J5 at Table 3.1's
+    # initial gains), the shaped joints' loads ring behind their motors (9.5 / 14 / 9 Hz modes)
+    # and J3 sags.  The specific force of tool0 at that true load motion (pinocchio, noise-
+    # free) read back with the encoders' theta_m / N: J1-J3 within 10 % of the true load error
+    # above the cut-off.  Taking the wrist on its reference instead reads J5's acceleration as
+    # J2 / J3 error (+65 / +28 % on this motion); counting the motor error twice in the
+    # posture turns the specific force (with its 9.81 m/s^2 of gravity) by that error.
+    import pinocchio as pin
+    from scipy.signal import cont2discrete
+    from flexbot_control.tasks import DEFAULT_SQUARE_START, square_task
+    from flexbot_tuning.shaping import above_cut, imu_load_error
+    tr = square_task(MODEL, DEFAULT_SQUARE_START, DT)
+    k0 = 200                                             # the procedure's lead-in at rest
+    qd, dqd, ddqd = (np.vstack([np.repeat(a[:1], k0, axis=0) * w, a])
+                     for a, w in ((tr.q, 1.0), (tr.dq, 0.0), (tr.ddq, 0.0)))
+    n = len(qd)
+
+    def lag(x, tau):                                     # backward-Euler first-order lag
+        a = DT / (tau + DT)
+        return lfilter([a], [1.0, a - 1.0], x - x[0]) + x[0]
+
+    def mode(u, f, zeta):                                # 1 / (s^2 + 2 zeta w s + w^2)
+        w = 2 * np.pi * f
+        b, a, _ = cont2discrete(([1.0], [1.0, 2 * zeta * w, w * w]), DT, 'bilinear')
+        return lfilter(np.ravel(b), np.ravel(a), u)
+
+    qm = np.column_stack([lag(qd[:, j], tau) for j, tau in
+                          enumerate((0.002, 0.002, 0.004, 0.01, 0.06, 0.01))])
+    defl = np.zeros((n, 6))
+    for j, (f, zeta) in enumerate(((9.5, 0.05), (14.0, 0.05), (9.0, 0.05))):
+        defl[:, j] = mode(np.gradient(np.gradient(qm[:, j], DT), DT), f, zeta)
+    sag = np.array([0.0, 0.0, 3.4e-3, 0.0, 0.0, 0.0])
+    ql = qm - defl - sag
+    dql = np.gradient(ql, DT, axis=0, edge_order=2)
+    ddql = np.gradient(dql, DT, axis=0, edge_order=2)
+    data = MODEL.createData()
+    fid = MODEL.getFrameId('tool0')
+    g = np.array(MODEL.gravity.linear)
+    imu = np.empty((n, 3))
+    for k in range(n):
+        pin.forwardKinematics(MODEL, data, ql[k], dql[k], ddql[k])
+        pin.updateFramePlacement(MODEL, data, fid)
+        a = pin.getFrameClassicalAcceleration(MODEL, data, fid, pin.LOCAL).linear
+        imu[k] = a - data.oMf[fid].rotation.T @ g
+    truth = above_cut(qd - ql, DT)[:, :3]
+    wrist = above_cut(qd - qm, DT)[:, 3:]
+    assert np.linalg.norm(wrist[:, 1]) > 2 * np.linalg.norm(truth[:, 2])  # J5 lags most
+    est = imu_load_error(MODEL, qd, dqd, ddqd, imu, [0, 1, 2], DT, q_tilt=qm - sag, q_motor=qm)
+    for j in range(3):
+        assert np.linalg.norm(est[:, j] - truth[:, j]) < 0.1 * np.linalg.norm(truth[:, j]), j
+    # the same record without the encoders' motion (every joint on its reference): J2 and J3
+    # read far too much; the motion above is one that tells the two apart
+    old = imu_load_error(MODEL, qd, dqd, ddqd, imu, [0, 1, 2], DT, q_tilt=qm - sag)
+    for j in (1, 2):
+        assert np.linalg.norm(old[:, j]) > 1.2 * np.linalg.norm(truth[:, j]), j
+    with pytest.raises(ValueError, match='q_motor'):
+        imu_load_error(MODEL, qd, dqd, ddqd, imu, [0], DT, q_motor=qm[:, :5])
+
+
 def test_the_step_load_source_decides_where_k_j_comes_from_and_a_missing_imu_is_an_error():
     """load_source 'imu' (default) on a port that records no IMU: refused, saying so (never
     the load position instead); 'load_position' then identifies from the load position."""
