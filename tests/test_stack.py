@@ -208,6 +208,10 @@ def test_cpu_affinity_parameter_pins_or_refuses(ros_env):
      'call_timeout out of range'),
     (['ros2', 'run', 'flexbot_tuning', 'tuner', '--ros-args', '-p', 'scaling:=newton'],
      'scaling must be one of'),
+    (['ros2', 'run', 'flexbot_control', 'stack', '--no-recorder', '--ros-args', '-p',
+      'servo_supervisor:status_rate:=0.0'], 'status_rate out of range'),
+    (['ros2', 'run', 'flexbot_sim', 'sim', '--ros-args', '-p', 'lockstep_timeout:=-1.0'],
+     'lockstep_timeout out of range'),
 ])
 def test_a_bad_start_parameter_exits_2_saying_which(processes, argv, says):
     proc = processes.start(argv)

@@ -20,7 +20,6 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from flexbot_msgs.msg import IterationResult, IterationSignals, JointGains, MotorCommand, ServoStatus
 from flexbot_msgs.srv import GetGains, Reset, RunIteration, SetGains, SetMode, SetTrajectory
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -36,14 +35,14 @@ from flexbot_control.trajectory import from_dense, from_joint_trajectory_msg
 from flexbot_description.model import build_model
 from flexbot_description.params import load_robot_params
 from flexbot_runtime.codecs import CodecError, JointStateCodec, MotorCommandCodec
+from flexbot_runtime.params import describe
 from flexbot_runtime.qos import ENCODER_QOS, STREAM_QOS
 from flexbot_runtime.sample_publisher import SamplePublisher
 from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,  # noqa: F401
                                   quiet_at_shutdown, spin_until_shutdown, start_or_exit_code)
 
 
-def _desc(text, **kw):
-    return ParameterDescriptor(description=text, **kw)
+_desc = describe          # flexbot_runtime.params: a descriptor, with a range when given
 
 
 class ServoLoop(Node):
@@ -56,7 +55,8 @@ class ServoLoop(Node):
     def __init__(self, subscribe_samples=True, **kwargs):
         super().__init__('servo', **kwargs)
         dp = self.declare_parameter
-        dp('rate', 2000.0, _desc('servo sample rate [Hz] (the simulator\'s rate)', read_only=True))
+        dp('rate', 2000.0, _desc('servo sample rate [Hz] (the simulator\'s rate)', 10.0, 20000.0,
+                                 read_only=True))
         dp('params_file', '', _desc('the robot model the servo knows (gear ratios, inertias, '
                                     'stiffness, limits); empty = the nominal model, '
                                     'flexbot_description config/m16ib20_nominal.yaml',
@@ -69,16 +69,18 @@ class ServoLoop(Node):
                               read_only=True))
         dp('ki', [0.0], _desc('initial Ki [N m/rad] per joint (6 values override)',
                               read_only=True))
-        dp('w1', 1.0, _desc('weight W1 of the position error in the cost of eq. 3.27'))
-        dp('w2', 0.3, _desc('weight W2 of the velocity error in the cost of eq. 3.27'))
+        dp('w1', 1.0, _desc('weight W1 of the position error in the cost of eq. 3.27', 0.0, 1e6))
+        dp('w2', 0.3, _desc('weight W2 of the velocity error in the cost of eq. 3.27', 0.0, 1e6))
         dp('abort_error', 0.2, _desc('abort an iteration as unstable when a load-side error '
-                                     '(motor error / N) exceeds this [rad]', read_only=True))
+                                     '(motor error / N) exceeds this [rad]', 1e-6, 100.0,
+                                     read_only=True))
         dp('abort_saturation_time', 0.25, _desc('abort as unstable when a torque stays saturated '
-                                                'this long [s]', read_only=True))
+                                                'this long [s]', 1e-3, 3600.0, read_only=True))
         dp('chatter_level', 0.01, _desc(
             'abort as unstable when the feedback torque (u - u_ff) of a joint chatters: the RMS '
             'of its first difference over 10 ms blocks above this fraction of the torque limit '
-            'for 0.1 s (flexbot_control.chatter); 0 = not watched', read_only=True))
+            'for 0.1 s (flexbot_control.chatter); 0 = not watched', 0.0, 1.0,
+            read_only=True))
         dp('deflection_compensation', False, _desc(
             'motor reference F1 = N (q_ref + tau_l,ref / k_nominal) instead of N q_ref (eq 5.7): '
             'the reducer spring then holds the load on the reference instead of letting it sag '
@@ -231,13 +233,14 @@ class ServoSupervisor(Node):
         self.core = loop.core
         dp = self.declare_parameter
         dp('iteration_timeout', 300.0, _desc('wall-clock limit of one iteration [s] when the '
-                                             'request gives none'))
+                                             'request gives none', 0.1, 86400.0))
         dp('seed', 0, _desc('noise seed the simulator is reset with before each iteration'))
         dp('task_start_posture', 'home', _desc('posture (parameter file name) the built-in '
                                                'tasks start from', read_only=True))
         dp('check_stability', True, _desc('refuse gains the two-mass model says are unstable '
                                           '(set_gains force=true overrides)'))
-        dp('status_rate', 5.0, _desc('rate of /flexbot/servo/status [Hz]', read_only=True))
+        dp('status_rate', 5.0, _desc('rate of /flexbot/servo/status [Hz]', 0.1, 1000.0,
+                                      read_only=True))
         # 400 (0.2 s): in the composed stack the reply lands <= 133 samples after the reset
         # at load 4-5 (measured); the robot holds on feedforward alone meanwhile and drifts
         # where the nominal gravity is not the truth's (arc:joint_1 at Table 3.1's gains: the
@@ -246,8 +249,10 @@ class ServoSupervisor(Node):
         dp('settle_samples', 400, _desc('samples between the sim\'s reset and the start of '
                                         'the iteration, at rest under the start\'s '
                                         'feedforward; a reset reply slower than this resets '
-                                        'again (up to 5 times) so that iterations repeat'))
-        dp('reset_timeout', 10.0, _desc('how long to wait for the sim/reset reply [s]'))
+                                        'again (up to 5 times) so that iterations repeat',
+                                        1, 10_000_000))
+        dp('reset_timeout', 10.0, _desc('how long to wait for the sim/reset reply [s]', 0.1,
+                                          3600.0))
         self.group = ReentrantCallbackGroup()
         g = self.group
         self.create_service(SetGains, '/flexbot/servo/set_gains', self.on_set_gains,

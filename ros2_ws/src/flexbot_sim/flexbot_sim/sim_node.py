@@ -26,7 +26,6 @@ from builtin_interfaces.msg import Time as TimeMsg
 from flexbot_msgs.msg import MotorCommand, SimStatus
 from flexbot_msgs.srv import Reset, SetPayload
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -40,6 +39,7 @@ from flexbot_description.model import robot_description
 from flexbot_runtime.codecs import (ClockCodec, ImuCodec, JointStateCodec, MotorCommandCodec,
                                     PoseStampedCodec)
 from flexbot_runtime.qos import STREAM_QOS
+from flexbot_runtime.params import describe
 from flexbot_runtime.sample_publisher import SamplePublisher
 from flexbot_sim.dynamics import FlexibleJointRobot
 from flexbot_sim.sensors import MotorEncoders, ToolImu
@@ -53,8 +53,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def _desc(text, **kw):
-    return ParameterDescriptor(description=text, **kw)
+_desc = describe          # flexbot_runtime.params: a descriptor, with a range when given
 
 
 class SimNode(Node):
@@ -64,12 +63,13 @@ class SimNode(Node):
         super().__init__('sim', **kwargs)
         dp = self.declare_parameter
         dp('rate', 2000.0, _desc('servo sample rate [Hz]; encoders, IMU and ground truth are '
-                                 'published once per sample', read_only=True))
+                                 'published once per sample', 10.0, 20000.0, read_only=True))
         dp('mode', 'lockstep', _desc('lockstep (step when the command for the last sample '
                                      'arrives) or realtime (step on the wall clock, zero-order '
                                      'hold of the newest command)', read_only=True))
         dp('substeps', 0, _desc('physics substeps per servo sample; 0 = from the stiffest mode '
-                                '(see flexbot_sim.dynamics.default_substeps)', read_only=True))
+                                '(see flexbot_sim.dynamics.default_substeps)', 0, 10000,
+                                read_only=True))
         dp('seed', 0, _desc('seed of the IMU noise; same seed + same commands = same stream'))
         dp('initial_posture', 'home', _desc('named posture of the parameter file to start in '
                                             '(home, identification, ...)', read_only=True))
@@ -80,10 +80,11 @@ class SimNode(Node):
                                     'config/m16ib20_truth.yaml', read_only=True))
         dp('lockstep_timeout', 1.0, _desc('lockstep: seconds without the awaited command '
                                           'before brakes engage and the sim streams on the '
-                                          'wall clock'))
+                                          'wall clock', 0.01, 3600.0))
         dp('max_real_time_factor', 0.0, _desc('lockstep: cap on sim seconds per wall second; '
-                                              '0 = as fast as the graph allows'))
-        dp('status_rate', 5.0, _desc('rate of /flexbot/sim/status [Hz]', read_only=True))
+                                              '0 = as fast as the graph allows', 0.0, 1e6))
+        dp('status_rate', 5.0, _desc('rate of /flexbot/sim/status [Hz]', 0.1, 1000.0,
+                                      read_only=True))
         dp('publish_clock', True, _desc('publish /clock every sample', read_only=True))
         dp('publish_ground_truth', True, _desc('publish load joint states and tool pose every '
                                                'sample', read_only=True))

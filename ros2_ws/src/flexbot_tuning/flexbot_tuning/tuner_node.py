@@ -33,11 +33,11 @@ from flexbot_msgs.action import Tune
 from flexbot_msgs.msg import JointGains
 from flexbot_msgs.srv import (CheckDob, GetGains, InitialGains, RunIteration, SetGains, SetMode,
                               SetTrajectory)
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 
+from flexbot_runtime.params import describe
 from flexbot_runtime.spinning import run_supervision_node
 
 from flexbot_tuning.esc import DEFAULT_WINDOW
@@ -48,18 +48,7 @@ SIGNAL_FIELDS = ('motor_position_ref', 'motor_velocity_ref', 'motor_position',
                  'motor_velocity', 'load_position_ref', 'load_position')
 
 
-def _desc(text, low=None, high=None, **kw):
-    """A parameter's descriptor; ``low``/``high`` give its range (ints: an integer range), which
-    rclpy enforces on the start's overrides (the process then exits 2 saying which, see
-    flexbot_runtime.spinning.start_or_exit_code) and on every later ``ros2 param set``."""
-    if low is not None:
-        if isinstance(low, int) and isinstance(high, int):
-            kw['integer_range'] = [IntegerRange(from_value=low, to_value=high, step=1)]
-        else:
-            kw['floating_point_range'] = [FloatingPointRange(from_value=float(low),
-                                                             to_value=float(high), step=0.0)]
-        text = f'{text} (range {low} .. {high})'
-    return ParameterDescriptor(description=text, **kw)
+_desc = describe          # flexbot_runtime.params: a descriptor, with a range when given
 
 
 def gains_msgs(gains: dict):

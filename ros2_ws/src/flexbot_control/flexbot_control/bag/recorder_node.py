@@ -55,7 +55,7 @@ import time
 
 import rclpy
 import rclpy.executors
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -191,7 +191,10 @@ class Recorder(Node):
             description='Messages a callback may take from its queue at once (Python '
                         'executors; 0: one per callback)'))
         self.declare_parameter('flush_period', 0.0, d(
-            description='Finish the open chunk every this many seconds (0: only when full)'))
+            description='Finish the open chunk every this many seconds (0: only when full; '
+                        'range 0 .. 86400)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=86400.0,
+                                                     step=0.0)]))
 
         self._include = [self._regex(p, 'include') for p in self._string_list('include')]
         self._exclude = [self._regex(p, 'exclude') for p in self._string_list('exclude')]
