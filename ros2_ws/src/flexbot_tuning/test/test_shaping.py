@@ -112,7 +112,10 @@ def test_identified_on_the_step_and_the_modification_removes_the_vibration():
     ident = out.identified[0]
     assert ident.source == 'imu' and ident.step is ident.step_imu and port.imu_runs >= 6
     assert out.kj[0] == pytest.approx(1.3e5, rel=0.01)
-    assert out.dj[0] == pytest.approx(380.0, rel=0.05)
+    # the port's load has no load-side viscous friction; the estimate takes the nominal
+    # model's D_l off the decay's damping (step_id: the decay holds d_j + D_l)
+    assert ident.step.d_decay == pytest.approx(380.0, rel=0.05)
+    assert out.dj[0] == pytest.approx(380.0 - PARAMS.load_damping[0], rel=0.05)
     assert ident.step_position.kj == pytest.approx(1.3e5, rel=0.01)
     assert [f.phase for f in fb].count('ilc') == 6 and fb[-1].phase == 'evaluate'
     assert out.identified[0].ilc_norms[-1] < 0.05 * out.identified[0].ilc_norms[0]
@@ -350,6 +353,65 @@ def test_the_imu_reads_j2_j3_on_the_square_with_the_wrist_lagging_its_reference(
         assert np.linalg.norm(old[:, j]) > 1.2 * np.linalg.norm(truth[:, j]), j
     with pytest.raises(ValueError, match='q_motor'):
         imu_load_error(MODEL, qd, dqd, ddqd, imu, [0], DT, q_motor=qm[:, :5])
+
+
+def test_a_j2_step_read_by_the_procedure_keeps_j3s_coupled_ringing_off_j2():
+    # a J2 step at the square's start: J2's motor trails, J2's load rings at 14 Hz and J3's
+    # load, its motor still, rings more at a coupled 9.5 Hz (as in the sim: J3 0.135 rad above
+    # 0.5 Hz against J2's 0.055); the loads sag by the nominal tau_l / k_j.  The procedure's
+    # IMU error of J2 (Procedure.imu_errors) within 10 % of J2's true error above the cut-off;
+    # solved for J2 alone, J3's ringing is read as J2's (more than 1.5x).
+    import pinocchio as pin
+    from scipy.signal import cont2discrete
+    from flexbot_control.feedforward import load_torques
+    from flexbot_control.tasks import DEFAULT_SQUARE_START
+    from flexbot_tuning.shaping import Procedure, above_cut, imu_load_error, imu_solved_joints
+    assert imu_solved_joints([1]) == [1, 0, 2] and imu_solved_joints([0, 1, 2]) == [0, 1, 2]
+    assert imu_solved_joints([4]) == [4]           # 4 unknowns on 3 axes: the shaped alone
+    tr = step_task('joint_2', DEFAULT_SQUARE_START, DT, position_lower=PARAMS.position_lower,
+                   position_upper=PARAMS.position_upper, velocity_limit=PARAMS.velocity_limit)
+    k0 = 200
+    qd, dqd, ddqd = (np.vstack([np.repeat(a[:1], k0, axis=0) * w, a])
+                     for a, w in ((tr.q, 1.0), (tr.dq, 0.0), (tr.ddq, 0.0)))
+    n = len(qd)
+
+    def mode(u, f, zeta):
+        w = 2 * np.pi * f
+        b, a, _ = cont2discrete(([1.0], [1.0, 2 * zeta * w, w * w]), DT, 'bilinear')
+        return lfilter(np.ravel(b), np.ravel(a), u)
+
+    N = np.asarray(PARAMS.gear_ratio, float)
+    k = np.asarray(PARAMS.joint_stiffness, float)
+    qm = qd.copy()
+    a = DT / (0.004 + DT)
+    qm[:, 1] = lfilter([a], [1.0, a - 1.0], qd[:, 1] - qd[0, 1]) + qd[0, 1]
+    acc = np.gradient(np.gradient(qm[:, 1], DT), DT)
+    ql = qm - load_torques(MODEL, qd, dqd, ddqd) / k
+    ql[:, 1] -= mode(acc, 14.0, 0.05)
+    ql[:, 2] += 2.5 * mode(acc, 9.5, 0.05)
+    dql = np.gradient(ql, DT, axis=0, edge_order=2)
+    ddql = np.gradient(dql, DT, axis=0, edge_order=2)
+    data = MODEL.createData()
+    fid = MODEL.getFrameId('tool0')
+    g = np.array(MODEL.gravity.linear)
+    imu = np.empty((n, 3))
+    for i in range(n):
+        pin.forwardKinematics(MODEL, data, ql[i], dql[i], ddql[i])
+        pin.updateFramePlacement(MODEL, data, fid)
+        imu[i] = (pin.getFrameClassicalAcceleration(MODEL, data, fid, pin.LOCAL).linear
+                  - data.oMf[fid].rotation.T @ g)
+    truth = np.linalg.norm(above_cut(qd - ql, DT), axis=0)
+    assert truth[2] > 2 * truth[1]                 # J3's coupled ringing is the larger
+    run = Run('ok', '', DT, qd * N, qm * N, qd, ql, imu=imu)
+    proc = Procedure(LinearPort(), PARAMS, MODEL)
+    jl = pin.crba(MODEL, MODEL.createData(), qd[0])[1, 1]
+    models = {1: SingleMass(jl, k[1], PARAMS.joint_damping[1], N[1])}
+    before, after = proc.imu_errors([1], models, qd, dqd, ddqd, (run, run), n)
+    assert before.shape == (1,) and before[0] == after[0]
+    assert before[0] == pytest.approx(truth[1], rel=0.1)
+    alone = imu_load_error(MODEL, qd, dqd, ddqd, imu, [1], DT,
+                           q_tilt=qm - load_torques(MODEL, qd, dqd, ddqd) / k, q_motor=qm)
+    assert np.linalg.norm(alone) > 1.5 * truth[1]
 
 
 def test_the_step_load_source_decides_where_k_j_comes_from_and_a_missing_imu_is_an_error():
