@@ -311,9 +311,10 @@ def main():
             print(f'| J{jn} | {seed} | {ddb:.2f} dB (at {fat:.3g} Hz) / {ddeg:.1f} deg | '
                   f'{capped} |')
     print('\n| joint | seeds | k_j ground truth id / truth (err %) | d_j ground truth id / truth '
-          '(err %) | k_j IMU (err %) | d_j IMU (err %) | d_j - D_l nominal: ground truth / IMU '
+          '(err %) | k_j IMU (err %) | d_j IMU (err %) | d_j + D_l (the decay): ground truth / '
+          'IMU [N m s/rad] | eqs 5.5-5.6 as printed (motor held, no D_l): d_j ground truth / IMU '
           '(err %) | F_c [N m] id / truth |')
-    print('|---|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|---|')
     for jn in a.joints:
         truth, nom = models(jn - 1)
         rs = [(s, r) for m, jj, s, r, w in rows if m == 'step' and jj == jn and r.success]
@@ -328,8 +329,10 @@ def main():
         dj = [par(r, 'd_j_load_position') for _, r in rs]
         ki = [par(r, 'k_j_imu') for _, r in rs]
         di = [par(r, 'd_j_imu') for _, r in rs]
-        dl = [par(r, 'd_j_load_position_less_D_l') for _, r in rs]
-        dli = [par(r, 'd_j_imu_less_D_l') for _, r in rs]
+        dd = [par(r, 'd_j_decay_load_position') for _, r in rs]
+        ddi = [par(r, 'd_j_decay_imu') for _, r in rs]
+        ds = [par(r, 'd_j_single_mass_load_position') for _, r in rs]
+        dsi = [par(r, 'd_j_single_mass_imu') for _, r in rs]
         fc = [par(r, 'F_c_load_position') for _, r in rs]
         from flexbot_sim.truth import load_truth_params
         fct = float(load_truth_params().load_coulomb[jn - 1])
@@ -339,8 +342,9 @@ def main():
               f'({spread([100 * (x / truth.dj - 1) for x in dj])}) | '
               f'{spread([100 * (x / truth.kj - 1) for x in ki])} | '
               f'{spread([100 * (x / truth.dj - 1) for x in di])} | '
-              f'{spread([100 * (x / truth.dj - 1) for x in dl])} / '
-              f'{spread([100 * (x / truth.dj - 1) for x in dli])} | '
+              f'{np.mean(dd):.4g} / {np.mean(ddi):.4g} | '
+              f'{spread([100 * (x / truth.dj - 1) for x in ds])} / '
+              f'{spread([100 * (x / truth.dj - 1) for x in dsi])} | '
               f'{np.nanmean(fc):.3g} / {fct:.3g} |')
     if a.no_figures:
         return

@@ -243,9 +243,9 @@ def test_step_log_decrement(idstack):
 def test_step_with_ilc(idstack):
     """The step with ILC (the action's default, sec 5.4; the shaper's routine): feedback per
     ILC iteration, k_1 from the IMU (the result's) and from the ground truth within 5 % of the
-    truth (measured +1.3 / +1.1 %), d_1 within 40 % (measured +26 % with the Coulomb envelope: the load side's
-    viscous friction and the servo's share of the decay remain in it; the target of 25 % is
-    missed, see the README), gains restored."""
+    truth (measured +1.15 / +1.14 %), d_1 from both within the target of 25 % (measured -3.2 /
+    -3.3 %: the load's ODE driven by the motor's measured motion, the nominal D_l taken off;
+    eqs 5.5-5.6 as printed, beside it, +26 %), gains restored."""
     before = idstack.gains()
     r, status, fb = idstack.send(joint='joint_1', method='step', ilc_iterations=12)
     assert r.success, r.message
@@ -256,7 +256,10 @@ def test_step_with_ilc(idstack):
     assert 'from the tool IMU' in r.message and r.k_j == v['k_j_imu'], r.message
     assert r.k_j == pytest.approx(tm.kj, rel=0.05), r.message
     assert v['k_j_load_position'] == pytest.approx(tm.kj, rel=0.05), r.message
-    assert r.d_j == pytest.approx(tm.dj, rel=0.4), r.message
+    assert r.d_j == pytest.approx(tm.dj, rel=0.25), r.message
+    assert v['d_j_load_position'] == pytest.approx(tm.dj, rel=0.25), r.message
+    assert v['d_j_decay'] == pytest.approx(r.d_j + v['D_l'], rel=1e-9), r.message
+    assert 'd_j_single_mass_imu' in v, r.message
     assert idstack.gains() == before
 
 

@@ -143,8 +143,12 @@ ILC_STEP_AMPLITUDE: 0.2 rad at J1's identification posture, J_l 49 kg m^2, asked
 more than the 40 N m limit) made exact by ILC on an added feedforward, eqs 5.1-5.6 on the best
 run's IMU (captured per sample; k_j, d_j come from it, :func:`step_result` ``source``) and on its
 load position (in the sim the ground truth: reported beside, to judge the IMU's).  The analysis is STEP_METHOD, step_id's
-damped sinusoid with a Coulomb term in the envelope (the reducer's friction, which eq 5.1 leaves
-out, otherwise reads as viscous damping: J1's d_1 +64 % -> +26 %).  With ``ilc_iterations`` 0 the
+'ode': the load side's ODE with its tanh Coulomb friction (v_s the nominal model's), driven by
+the motor's measured motion (encoder / N: the ILC holds the motor only up to a residual the
+resonant load answers), fitted as an output error, the nominal D_l taken off (the decay's
+damping is d_j + D_l): step_id's module docstring.  Beside it (k_j_single_mass_<source>, ...)
+eqs 5.1-5.6 as printed, SINGLE_MASS_METHOD: the damped sinusoid with a Coulomb term in the
+envelope, the motor taken as held (J1's d_1 +26 %, J2's x3.6).  With ``ilc_iterations`` 0 the
 plain step: the motor-side step of sec 5.4 (0.2 rad on the joint in ``rise`` s, hold ``hold`` s,
 back) in pid mode; flexbot_tuning.step_id on the free decay during the hold, from two sources:
 the IMU (k_j, d_j by default) and the load-side position (IterationSignals.load_position, in the
@@ -180,7 +184,8 @@ FLEXIBLE = (0, 1, 2)               # J1-J3: eq 2.7; J4-J6: eq 3.17
 DEFAULT_AMPLITUDE = (4.0, 4.0, 2.0, 0.5, 0.5, 0.25)
 STEP_AMPLITUDE = 0.2               # rad, load side (sec 5.4)
 ILC_STEP_AMPLITUDE = 0.1           # rad: the ILC step's default (module docstring, Step)
-STEP_METHOD = 'fit_coulomb'        # step_id's analysis of the free decay (module docstring)
+STEP_METHOD = 'ode'                # step_id's analysis of the decay (module docstring)
+SINGLE_MASS_METHOD = 'fit_coulomb'  # eqs 5.1-5.6 as printed, beside it (Coulomb envelope)
 DEFAULT_SWEEP = {'f_start': 1.0, 'f_end': 100.0, 'duration': 180.0}
 DEFAULT_DWELL = 2.0
 DEFAULT_SETTLE = 1.0
@@ -1057,12 +1062,19 @@ def imu_direction(model, q, j, frame='tool0'):
     return col / r, r
 
 
-def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
+def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None, N=None, load_damping=0.0,
+                 lever_arm=1.0, coulomb_velocity=None):
     """Eqs 5.1-5.6 on the free decay of the step's hold (from the end of the rise to the start
     of the return, read from the load-side reference): the load position when the record has
     it for every sample (in the sim its ground truth), and the IMU when the record has it
-    (projected on ``direction``).  Returns {'position': StepIdResult or None, 'imu':
-    StepIdResult or None, 'window': (t0, t1), 'imu_error': str, 'position_error': str}."""
+    (projected on ``direction``, ``lever_arm`` its r).  With the gear ratio ``N`` the fit
+    takes the load's response to the motor's recorded motion (motor_position / N) in, and
+    ``load_damping`` (the nominal D_l) off eq 5.6's damping (step_id module docstring); the
+    fits without either beside ('single_mass', SINGLE_MASS_METHOD); ``coulomb_velocity`` v_s
+    (the nominal model's) for STEP_METHOD 'ode' (without it: SINGLE_MASS_METHOD, the motor's
+    motion and D_l still in).  Returns {'position': StepIdResult or None,
+    'imu': StepIdResult or None, 'window': (t0, t1), 'imu_error': str, 'position_error': str,
+    'single_mass': {source: StepIdResult}}."""
     s = rec.signals
     t = np.asarray(s['time'], dtype=float)
     qref = np.asarray(s['load_position_ref'])[:, j]
@@ -1077,14 +1089,24 @@ def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
     t0 = t[idx[breaks[0]]] + rec.dt
     t1 = t[idx[breaks[0] + 1]] - rec.dt
     out = {'window': (float(t0), float(t1)), 'imu': None, 'imu_error': '', 'record': rec,
-           'position': None, 'position_error': ''}
+           'position': None, 'position_error': '', 'single_mass': {}}
+    method = STEP_METHOD if coulomb_velocity is not None else SINGLE_MASS_METHOD
+    motor = None
+    if N is not None and 'motor_position' in s:
+        motor = np.asarray(s['motor_position'], float)[:, j] / float(N)
+        if not np.all(np.isfinite(motor)):
+            motor = None
     q = np.asarray(s['load_position'])[:, j] if 'load_position' in s else None
     if q is None or not np.all(np.isfinite(q)):
         out['position_error'] = 'the record has no load-side position for every sample'
     else:
         try:
-            out['position'] = step_id.identify_from_step(t, q, Jl, 'position', STEP_METHOD,
-                                                         t_start=t0, t_end=t1)
+            out['position'] = step_id.identify_from_step(t, q, Jl, 'position', method,
+                                                         t_start=t0, t_end=t1, motor=motor,
+                                                         load_damping=load_damping,
+                                                         coulomb_velocity=coulomb_velocity)
+            out['single_mass']['load_position'] = step_id.identify_from_step(
+                t, q, Jl, 'position', SINGLE_MASS_METHOD, t_start=t0, t_end=t1)
         except ValueError as exc:
             out['position_error'] = str(exc)
     if rec.imu_t is not None and direction is not None:
@@ -1092,8 +1114,15 @@ def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
             ti = np.asarray(rec.imu_t, float) - rec.start_time
             a = np.asarray(rec.imu_acc, float) @ np.asarray(direction, float)
             out['imu_signal'] = a
-            out['imu'] = step_id.identify_from_step(ti, a, Jl, 'acceleration', STEP_METHOD,
-                                                    t_start=t0, t_end=t1)
+            # the motor at the IMU's sample times (the servo's own when captured per sample)
+            mi = None if motor is None else np.interp(ti, t, motor)
+            out['imu'] = step_id.identify_from_step(ti, a, Jl, 'acceleration', method,
+                                                    t_start=t0, t_end=t1, motor=mi,
+                                                    load_damping=load_damping,
+                                                    scale=lever_arm,
+                                                    coulomb_velocity=coulomb_velocity)
+            out['single_mass']['imu'] = step_id.identify_from_step(
+                ti, a, Jl, 'acceleration', SINGLE_MASS_METHOD, t_start=t0, t_end=t1)
         except ValueError as exc:
             out['imu_error'] = str(exc)
     return out
@@ -1102,16 +1131,18 @@ def analyse_step(rec: Record, j, Jl, direction=None, amplitude=None):
 STEP_SOURCES = ('imu', 'load_position')
 
 
-def step_result(joint, st, Jl, note='', load_damping=None, source='imu') -> Result:
+def step_result(joint, st, Jl, note='', source='imu') -> Result:
     """The Result of a step analysis ``st`` ({'position': StepIdResult or None, 'imu':
     StepIdResult or None, 'imu_error': str, ...}, from :func:`analyse_step` or the identifier's
     ILC step): k_j, d_j, zeta, omega_d from ``source`` (STEP_SOURCES: 'imu', the tool IMU as
     sec 5.4 measured the robot, the default; 'load_position', a load-side position, in the
     simulator its ground truth, so only a sim study that says so picks it: DESIGN.md sec 7),
     and each source's own beside them (k_j_imu, ..., k_j_load_position, ...: in a sim run the
-    ground truth's judges the IMU's).  With ``load_damping`` (D_l of the nominal model, eq 2.9)
-    also d_j - D_l: with the motor held the decay rate is (d_j + D_l) / (2 J_l), and eq 5.6
-    reads it all as d_j.  ValueError when ``source`` has no analysis (saying why)."""
+    ground truth's judges the IMU's).  d_j is the estimate's (step_id: the fit with the motor's
+    measured motion, less the nominal D_l when given); beside it d_j_decay (eq 5.6's 2 sigma J_l
+    = d_j + D_l), D_l (what was taken off), and, when ``st`` has them ('single_mass'), eqs
+    5.1-5.6 as printed (motor held, D_l not taken off): k_j_single_mass_<source>, ...
+    ValueError when ``source`` has no analysis (saying why)."""
     if source not in STEP_SOURCES:
         raise ValueError(f'step source must be one of {list(STEP_SOURCES)}, got {source!r}')
     im, p = st.get('imu'), st.get('position')
@@ -1137,15 +1168,19 @@ def step_result(joint, st, Jl, note='', load_damping=None, source='imu') -> Resu
         names.append('F_c_load_position')       # the Coulomb envelope: a position fit only
         vals.append(p.coulomb)
         units.append('N*m')
-    if load_damping is not None:
-        names.append('d_j_less_D_l')
-        vals.append(prim.dj - float(load_damping))
-        units.append('N*m*s/rad')
-        for tag, r in (('imu', im), ('load_position', p)):
-            if r is not None:
-                names.append(f'd_j_{tag}_less_D_l')
-                vals.append(r.dj - float(load_damping))
-                units.append('N*m*s/rad')
+    names += ['d_j_decay', 'D_l']
+    vals += [prim.d_decay, prim.load_damping]
+    units += ['N*m*s/rad', 'N*m*s/rad']
+    for tag, r in (('imu', im), ('load_position', p)):
+        if r is not None:
+            names += [f'd_j_decay_{tag}', f'motor_share_rms_{tag}']
+            vals += [r.d_decay, r.drive_rms]
+            units += ['N*m*s/rad', 'rad' if tag == 'load_position' else 'm/s^2']
+    for tag, r in (st.get('single_mass') or {}).items():
+        if r is not None:
+            names += [f'k_j_single_mass_{tag}', f'd_j_single_mass_{tag}']
+            vals += [r.kj, r.dj]
+            units += ['N*m/rad', 'N*m*s/rad']
     res.parameter_names, res.parameter_values, res.parameter_units = names, vals, units
     res.fit_residual = prim.rms_residual
     res.resonance = [prim.omega_n / (2 * np.pi)]
@@ -1157,38 +1192,57 @@ def step_result(joint, st, Jl, note='', load_damping=None, source='imu') -> Resu
                       f'{other.f_d:.3f} Hz)')
     elif source == 'load_position' and st.get('imu_error'):
         other_text = f'; IMU: {st["imu_error"]}'
+    how = ''
+    if prim.driven or prim.load_damping:
+        how = (f' (the decay\'s {prim.d_decay:.4g}'
+               + (' with the motor\'s measured motion modelled' if prim.driven else '')
+               + (f', less the nominal D_l {prim.load_damping:.3g}' if prim.load_damping
+                  else '') + ')')
     res.message = (f'{joint} step{note}: k_j {prim.kj:.4g} N m/rad, d_j {prim.dj:.4g} N m s/rad '
                    f'(zeta {prim.zeta:.4f}, f_d {prim.f_d:.3f} Hz) from the '
-                   f'{"tool IMU" if source == "imu" else "load position"}' + other_text)
+                   f'{"tool IMU" if source == "imu" else "load position"}{how}' + other_text)
     return res
 
 
-def imu_step(t, imu, direction, Jl, window, f_range=None, method=STEP_METHOD):
+def imu_step(t, imu, direction, Jl, window, f_range=None, method=STEP_METHOD, motor=None,
+             load_damping=0.0, lever_arm=1.0, coulomb_velocity=None):
     """Eqs 5.1-5.6 on the IMU of a step (sec 5.4): the tool's specific force (T, 3) [m/s^2]
     (NaN rows: no sample) projected on ``direction`` (:func:`imu_direction`), the damped
     sinusoid fitted to it in ``window`` (t0, t1) [s] (the acceleration's offset, e.g. gravity's
     share, is a free parameter of the fit), its damped frequency looked for in ``f_range``
-    [Hz] (the IMU also sees the wrist's modes and its noise).  Returns (StepIdResult, projected
-    signal)."""
+    [Hz] (the IMU also sees the wrist's modes and its noise).  ``motor`` (theta_m / N at the
+    samples of ``t``), ``load_damping``, ``coulomb_velocity``: step_id.identify_from_step's,
+    the motor's share scaled by ``lever_arm`` [m] (:func:`imu_direction`'s r).  Returns
+    (StepIdResult, projected signal)."""
     imu = np.asarray(imu, dtype=float)
     t = np.asarray(t, dtype=float)
     ok = np.all(np.isfinite(imu), axis=1)
     if np.count_nonzero(ok) < 16:
         raise ValueError('no IMU samples in the step')
     a = imu @ np.asarray(direction, dtype=float)
+    if motor is not None:
+        motor = np.asarray(motor, dtype=float)
+        if motor.shape != t.shape:
+            raise ValueError(f'motor must have the samples of t ({t.shape}), got {motor.shape}')
+        motor = motor[ok]
     return step_id.identify_from_step(t[ok], a[ok], Jl, 'acceleration', method,
                                       t_start=window[0], t_end=window[1],
-                                      f_range=f_range), a
+                                      f_range=f_range, motor=motor,
+                                      load_damping=load_damping, scale=lever_arm,
+                                      coulomb_velocity=coulomb_velocity), a
 
 
 def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_SETTLE,
              frequencies=None, imu_dir=None, resolution=DEFAULT_RESOLUTION,
-             friction=None, imu=None, step_source='imu') -> Result:
+             friction=None, imu=None, step_source='imu', load_damping=0.0,
+             imu_lever_arm=1.0, coulomb_velocity=None) -> Result:
     """Everything from the records of one experiment (live or from a bag): estimate, CL->OL,
     fit (sweep / sine by sine) or the log decrement (step).  ``N`` the gear ratio and ``Jl``
     the load inertia (step) from the nominal model; ``imu`` (:class:`ImuLoad`, nominal model at
     the posture) gives the sweep / sine by sine the load side from the records' IMU;
-    ``step_source`` (STEP_SOURCES) the step's (:func:`step_result`)."""
+    ``step_source`` (STEP_SOURCES) the step's (:func:`step_result`), ``load_damping`` (the
+    nominal D_l), ``imu_lever_arm`` (:func:`imu_direction`'s r) and ``coulomb_velocity`` (the
+    nominal v_s) its :func:`analyse_step`'s."""
     j = JOINT_NAMES.index(spec_joint)
     for i, r in enumerate(records):
         check_record(r, f'iteration {i + 1}')
@@ -1196,7 +1250,10 @@ def identify(records, spec_joint, method, N, Jl=None, band=None, settle=DEFAULT_
     if method == 'step':
         if len(records) != 1:
             raise ValueError(f'the step method expects one iteration, got {len(records)}')
-        return step_result(spec_joint, analyse_step(records[0], j, Jl, imu_dir), Jl,
+        return step_result(spec_joint, analyse_step(records[0], j, Jl, imu_dir, N=N,
+                                                    load_damping=load_damping,
+                                                    lever_arm=imu_lever_arm,
+                                                    coulomb_velocity=coulomb_velocity), Jl,
                            source=step_source)
     est = estimate_frf(records, j, method, resolution=resolution, settle=settle,
                        frequencies=frequencies, imu=imu if j in FLEXIBLE else None)

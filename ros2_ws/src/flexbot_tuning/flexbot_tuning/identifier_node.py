@@ -300,7 +300,7 @@ class IdentifierNode(Node):
         if spec.method == 'step':
             q_hold = np.asarray(blocks[0].trajectory['positions'][1], dtype=float)
             try:
-                imu_dir, _ = idf.imu_direction(self.model, q_hold, spec.j)
+                imu_dir = idf.imu_direction(self.model, q_hold, spec.j)
             except ValueError as exc:
                 self.get_logger().warn(str(exc))
             if rec_path and imu_dir is not None:
@@ -398,7 +398,6 @@ class IdentifierNode(Node):
         res = idf.step_result(spec.joint, st, ident.Jl,
                               note=f' with ILC ({n_run} iterations, motor error 2-norm '
                                    f'{ident.ilc_norms[0]:.3g} -> {min(ident.ilc_norms):.3g} rad)',
-                              load_damping=float(self.params.load_damping[spec.j]),
                               source=self.step_source)
         _fill_result(result, res)
         if goal.plot_dir:
@@ -428,7 +427,8 @@ class IdentifierNode(Node):
                last.dt}
         rec = idf.Record('step', 'ok', last.dt, {}, sig, start_time=0.0)
         st = {'position': ident.step_position, 'imu': ident.step_imu,
-              'imu_error': ident.imu_error, 'window': window, 'record': rec}
+              'imu_error': ident.imu_error, 'window': window, 'record': rec,
+              'single_mass': ident.single_mass}
         if ident.imu_signal is not None:
             st['imu_signal'] = ident.imu_signal
         if last.imu is not None:
@@ -466,8 +466,12 @@ class IdentifierNode(Node):
         return idf.identify(records, joint, method, N, Jl=Jl, band=band, friction=friction,
                             settle=spec.settle if spec is not None else idf.DEFAULT_SETTLE,
                             frequencies=spec.frequencies if spec is not None else None,
-                            imu_dir=imu_dir, resolution=cfg['resolution'], imu=imu,
-                            step_source=self.step_source)
+                            imu_dir=imu_dir[0] if imu_dir is not None else None,
+                            resolution=cfg['resolution'], imu=imu,
+                            step_source=self.step_source,
+                            load_damping=float(self.params.load_damping[j]),
+                            imu_lever_arm=imu_dir[1] if imu_dir is not None else 1.0,
+                            coulomb_velocity=float(self.params.coulomb_velocity[j]))
 
     def _run_block(self, spec, b, cfg, timing, cap=None):
         """One servo iteration; returns (Record or None, error message).  ``cap``: the IMU
@@ -597,7 +601,7 @@ class IdentifierNode(Node):
             q_hold = spec.posture.copy()
             q_hold[j] = ref[int(np.argmax(np.abs(ref - ref[0])))]
             try:
-                imu_dir, _ = idf.imu_direction(self.model, q_hold, j)
+                imu_dir = idf.imu_direction(self.model, q_hold, j)
             except ValueError:
                 imu_dir = None
         handle.publish_feedback(Identify.Feedback(block=len(records), block_count=len(records),

@@ -184,6 +184,8 @@ class Identified:
     step_position: object = None   # on the load position (sim: ground truth, to judge by)
     imu_error: str = ''            # why step_imu is None
     imu_signal: np.ndarray | None = None   # the projected IMU acceleration (T,) [m/s^2]
+    # eqs 5.1-5.6 as printed (motor held, D_l not taken off) per source, to compare
+    single_mass: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -586,16 +588,28 @@ class Procedure:
         t0 = ID_REST + ID_STEP['rise_time'] + 0.01
         window = (t0, t0 + ID_STEP['hold'] - 0.02)
         name = JOINT_NAMES[j]
+        # the load's response to the motor's measured motion in the fit, and the nominal
+        # load-side viscous friction D_l taken off eq 5.6's damping (step_id module docstring:
+        # the decay's damping is d_j + D_l plus what the motor's residual motion adds)
+        drive = self._drive(j, last, method)
         pos = pos_err = None
+        single = {}
         if np.all(np.isfinite(last.load[:, j])):
             try:
                 pos = identify_from_step(last.time, last.load[:, j], Jl, source='position',
-                                         method=method, t_start=window[0], t_end=window[1])
+                                         method=method, t_start=window[0], t_end=window[1],
+                                         **drive)
+                single['load_position'] = identify_from_step(
+                    last.time, last.load[:, j], Jl, source='position',
+                    method=_single_mass_method(method), t_start=window[0], t_end=window[1])
             except ValueError as exc:
                 pos_err = str(exc)
         else:
             pos_err = 'no load-side position in the runs'
-        imu, imu_err, imu_sig = self._identify_imu(j, last, Jl, window, method)
+        imu, imu_err, imu_sig = self._identify_imu(j, last, Jl, window, method, drive)
+        if imu is not None:
+            single['imu'] = self._identify_imu(j, last, Jl, window, _single_mass_method(method),
+                                               {})[0]
         res, err = (imu, imu_err) if load_source == 'imu' else (pos, pos_err)
         if res is None:
             where = ('the tool IMU' if load_source == 'imu' else 'the load-side position')
@@ -610,13 +624,26 @@ class Procedure:
                                f'(from the {"IMU" if load_source == "imu" else "load position"})'))
         return Identified(name, res.kj, res.dj, Jl, res.f_d, res.zeta, norms, (first, last),
                           res, source=load_source, step_imu=imu, step_position=pos,
-                          imu_error=imu_err, imu_signal=imu_sig)
+                          imu_error=imu_err, imu_signal=imu_sig, single_mass=single)
 
-    def _identify_imu(self, j, run, Jl, window, method):
+    def _drive(self, j, run, method):
+        """identify_from_step's motor / load_damping / coulomb_velocity for joint j's run:
+        theta_m / N from the motor encoder, the nominal D_l and v_s (the fit methods only; {}
+        for 'peaks' or a run without a finite motor record: eqs 5.1-5.6 as printed)."""
+        m = np.asarray(run.motor, float)[:, j] / self.N[j]
+        if method == 'peaks' or not np.all(np.isfinite(m)):
+            return {}
+        return {'motor': m, 'load_damping': float(self.params.load_damping[j]),
+                'coulomb_velocity': float(self.params.coulomb_velocity[j])}
+
+    def _identify_imu(self, j, run, Jl, window, method, drive=None):
         """Eqs 5.1-5.6 on the IMU of ``run`` (sec 5.4, Figs 5.13-5.15): the tool's specific
         force projected on joint j's direction at the posture held after the move (nominal
         kinematics, identification.imu_direction), the damped frequency looked for within an
         octave of the nominal antiresonance (the IMU also sees the wrist's modes and noise).
+        ``drive`` (:meth:`_drive`): the motor's motion in the fit, its response scaled by the
+        lever arm (the IMU's tangential acceleration per rad/s^2; the tilt under gravity that
+        the projection also holds for J2/J3 is left out of that response).
         Returns (StepIdResult or None, why not, projected signal or None)."""
         if run.imu is None:
             return None, 'no IMU sample captured (the port records none)', None
@@ -627,11 +654,12 @@ class Procedure:
         k = int(round(window[0] / run.dt))
         q_hold[j] = float(run.load_ref[min(k, n - 1), j])
         try:
-            direction, _ = imu_direction(self.model, q_hold, j)
+            direction, lever = imu_direction(self.model, q_hold, j)
             tm = two_mass_parameters(self.params, j, self._start_q, model=self.model)
             f_a = math.sqrt(tm.kj / Jl) / (2 * math.pi)
             res, sig = imu_step(run.time, run.imu, direction, Jl, window,
-                                f_range=(0.5 * f_a, 2.0 * f_a), method=method)
+                                f_range=(0.5 * f_a, 2.0 * f_a), method=method,
+                                lever_arm=lever, **(drive or {}))
         except ValueError as exc:
             return None, str(exc), None
         return res, '', sig
@@ -849,6 +877,12 @@ class Procedure:
         """Load the original (unshaped) task again."""
         if self.original is not None:
             self.port.load(self.original)
+
+
+def _single_mass_method(method):
+    """The method of the "as printed" estimate beside the motor-driven one (Identified.
+    single_mass): 'ode' -> its start, the Coulomb envelope."""
+    return 'fit_coulomb' if method == 'ode' else method
 
 
 def identify_step(port, params, model, j, q0, iterations, amplitude=ID_STEP['amplitude'],

@@ -31,7 +31,7 @@ Two sources, one treatment:
   ratio exp(zeta omega_n T_d) = exp(delta), so consecutive acceleration peaks (spaced T_d
   exactly) give the same delta and omega_d as the position's, and no final value is needed.
 
-Two methods (``method``):
+Methods (``method``):
 
 * ``'fit'`` (default): a damped sinusoid y = c + exp(-sigma tau) (a cos(omega_d tau) - b sin(omega_d
   tau)), tau = t - t_start, fitted to every sample after t_start by scipy.optimize.least_squares
@@ -56,21 +56,68 @@ Two methods (``method``):
   oscillation has stopped), rho = beta / (sigma A_0') >= 0 fitted with sigma and omega_d
   (variable projection again).  zeta, delta, k_j and d_j come from the viscous sigma; F_c
   (position source only) = pi J_l omega_n beta / 2.
+* ``'ode'``: the load side's ODE itself, J_l x'' = k_j (u - x) + d_j u' - (d_j + D_l) x' -
+  F_c tanh(x' / v_s) (eq 2.9 with the simulator's and the nominal model's tanh-smoothed
+  Coulomb friction, v_s ``coulomb_velocity``; u the motor's motion below, 0 when not given),
+  integrated from a fitted state (x0, v0) at t_start (:func:`simulate_load`, classical
+  Runge-Kutta at the samples) and fitted as an output error with (sigma, omega_d, F_c, x0, v0)
+  (:func:`fit_load_ode`, started from 'fit_coulomb').  The envelope averages the friction over
+  a cycle and holds while F_c is small against the spring torque k_j A; where it is not (J2 on
+  the stack rings at 0.6 mrad, F_c / (k_j A) = 5 %, and as the amplitude falls the tanh's
+  viscous slope F_c / v_s = 3000 N m s/rad takes over) the envelope read d_2 x2.2 even with
+  the motor's motion in, the ODE +7 %.  F_c from both sources.
+
+The motor as it moved, and the load side's own damping (``motor``, ``load_damping``)
+------------------------------------------------------------------------------------
+Eqs 5.1-5.6 take the motor as held still after the move and the reducer as the only damper.  On
+the load side of eq 2.9 (J_l theta_l'' = k_j (theta_m/N - theta_l) + d_j (theta_m'/N -
+theta_l') - D_l theta_l' - f_c) the decay after the move then has
+
+    J_l s^2 + (d_j + D_l) s + k_j = 0,   sigma = (d_j + D_l) / (2 J_l),
+
+so eq 5.6 reads d_j + D_l, the load side's viscous friction D_l included.  And the motor is not
+held still: the ILC of sec 5.4 makes the motor follow its reference only up to a residual
+(J1 on the stack: 0.4 % of the load's ringing, 83 deg ahead of it), and the load, resonant,
+answers that residual at its own frequency.  Whatever the servo's gains, its feedback and the
+learned feedforward only reach the load through the motor's angle, which the encoder measures;
+so with ``motor`` (theta_m / N, load side, at the samples of ``t``) the fit models the record as
+the free decay plus the load's response to the motor's measured motion after t_start,
+
+    y = c + env(tau) (a cos(omega_d tau) - b sin(omega_d tau)) + g [G_y(s)] (theta_m/N - theta_m(t_start)/N),
+    G(s) = (d_j s + k_j) / (J_l s^2 + (d_j + D_l) s + k_j)   (position; acceleration: s^2 G),
+
+G's poles the fitted sigma +- j omega_d, k_j = J_l (sigma^2 + omega_d^2), d_j + D_l = 2 sigma J_l,
+its zero with d_j = 2 sigma J_l - D_l (zero state at t_start: the free decay's amplitude and
+phase take the state there), ``scale`` g the record's units per load radian (1 for the
+position; the lever arm r for the IMU's tangential acceleration).  (sigma, omega_d) and rho
+are still the nonlinear parameters of the variable projection, G's response being
+recomputed for each (a first-order-hold discretisation at the record's sample time, the
+acceleration from the ODE itself, not by differencing).  Then ``load_damping`` (D_l of the
+nominal model) is subtracted: d_j = 2 sigma J_l - D_l (``StepIdResult.d_decay`` keeps
+2 sigma J_l).  On J1 on the stack (seed 0) the measured motor residual took 2 sigma J_l from
+189 to 174 N m s/rad and the residual RMS from 5.6e-5 to 1.9e-5 rad.  Unlike a model of the
+closed loop from the gains (whose pole near 9.5 Hz the ILC's feedforward does not show: with the
+motor following its reference the load decays at the zeros of theta_m / u, the antiresonance),
+this needs neither the gains nor the motor side's parameters, and it holds for the plain step
+(no ILC) too, where the motor moves a lot (a sampled two-mass loop under Table 3.1's gains in
+the tests: eq 5.6 x8.6, the motor-driven fit exact).
 
 No rclpy here.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize, signal
 
 __all__ = ['StepIdResult', 'log_decrement', 'joint_parameters', 'overshoot_peaks',
-           'fit_damped_sinusoid', 'identify_from_step', 'SOURCES', 'METHODS']
+           'fit_damped_sinusoid', 'identify_from_step', 'motor_drive', 'driven_response',
+           'SOURCES', 'METHODS', 'OUTPUTS']
 
 SOURCES = ('position', 'acceleration')
-METHODS = ('fit', 'peaks', 'fit_coulomb')
+METHODS = ('fit', 'peaks', 'fit_coulomb', 'ode')
 TWO_PI = 2.0 * np.pi
 
 
@@ -182,28 +229,75 @@ def _vp_solve(tau, y, sigma, wd, rho=0.0):
     return coef, y - A @ coef
 
 
-def fit_damped_sinusoid(t, y, t_start=None, t_end=None, coulomb: bool = False,
-                        f_range=None) -> dict:
-    """Fit y = c + exp(-sigma tau) (a cos(omega_d tau) - b sin(omega_d tau)), tau = t - t_start,
-    to the samples in [t_start, t_end] (variable projection: scipy.optimize.least_squares over
-    log sigma and omega_d, the linear c, a, b inside).  Start: omega_d at the peak of the
-    zero-padded Hann spectrum, sigma the best of a grid of damping ratios.  Returns c, amplitude
-    A = |a + j b|, phase phi (y - c = A exp(-sigma tau) cos(omega_d tau + phi)), sigma, omega_d,
-    the RMS residual and the fitted window.  ``coulomb``: the envelope with a Coulomb friction
-    (module docstring, 'fit_coulomb'), started from the plain fit; adds 'rho' and 'beta' (the
-    envelope's straight-line decrement rate [units of y per s]).  ``f_range`` (f_lo, f_hi) [Hz]:
-    where the start's spectral peak is looked for (default: everywhere; an IMU record holds
-    other modes and noise above the joint's)."""
-    t, y, t0 = _series(t, y, t_start, t_end)
-    if t.size < 16:
-        raise ValueError(f'the fit needs at least 16 samples after t_start, got {t.size}')
-    tau = t - t0
-    h = t[1] - t[0]
+OUTPUTS = ('position', 'acceleration')
+
+
+def motor_drive(motor, load_damping: float = 0.0, scale: float = 1.0,
+                output: str = 'position') -> dict:
+    """The ``drive`` of :func:`fit_damped_sinusoid` (module docstring, "The motor as it moved"):
+    ``motor`` theta_m / N [rad, load side] at the record's samples, ``load_damping`` D_l [N m
+    s/rad] (the nominal model's; it sets G's zero d_j = 2 sigma J_l - D_l), ``scale`` the
+    record's units per load radian (per rad/s^2 for an acceleration), ``output`` 'position'
+    or 'acceleration'.  ValueError on bad input."""
+    u = np.asarray(motor, dtype=float)
+    if u.ndim != 1 or u.size < 3 or not np.all(np.isfinite(u)):
+        raise ValueError(f'motor must be a finite 1-D series of at least 3 samples, got shape '
+                         f'{u.shape}')
+    try:
+        dl, g = float(load_damping), float(scale)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'load_damping and scale must be numbers, got {load_damping!r}, '
+                         f'{scale!r}') from exc
+    if not (np.isfinite(dl) and dl >= 0):
+        raise ValueError(f'load_damping must be finite and >= 0, got {load_damping!r}')
+    if not (np.isfinite(g) and g != 0):
+        raise ValueError(f'scale must be finite and non-zero, got {scale!r}')
+    if output not in OUTPUTS:
+        raise ValueError(f'output must be one of {list(OUTPUTS)}, got {output!r}')
+    return {'motor': u, 'load_damping': dl, 'scale': g, 'output': output}
+
+
+def _foh_first_order(u, h, pole, residue):
+    """r / (s - p) on u linear between the samples (h apart), zero state: exactly
+    y[n+1] = e^(p h) y[n] + r ((I0 - I1/h) u[n] + I1/h u[n+1]), I0 = (e^(p h) - 1) / p,
+    I1 = (e^(p h) - 1 - p h) / p^2 (complex p, r)."""
+    E = np.exp(pole * h)
+    i0 = (E - 1.0) / pole
+    i1 = (E - 1.0 - pole * h) / pole ** 2
+    return signal.lfilter([residue * i1 / h, residue * (i0 - i1 / h)], [1.0, -E],
+                          u.astype(complex))
+
+
+def driven_response(tau, u, Jl, sigma, wd, load_damping=0.0, output='position'):
+    """The load's response to the motor's motion u = theta_m/N - theta_m(t_start)/N [rad] from a
+    zero state at tau = 0 (module docstring): G(s) = (d s + k) / (J_l s^2 + c s + k), c =
+    2 sigma J_l, k = J_l (sigma^2 + omega_d^2), d = max(c - D_l, 0), exact for u linear between
+    the samples (first-order hold; G = 2 Re r / (s - p), p = -sigma + j omega_d, r = (d p + k) /
+    (J_l (p - conj p))); ``output`` 'acceleration' gives s^2 G u from the ODE,
+    (d u' + k u - c x' - k x) / J_l with x = G u, x' = s G u = (d / J_l) u + 2 Re p r / (s - p)
+    u (u' by central differences)."""
+    h = float(tau[1] - tau[0])
+    c = 2.0 * sigma * Jl
+    k = Jl * (sigma * sigma + wd * wd)
+    d = max(c - float(load_damping), 0.0)
+    p = complex(-sigma, wd)
+    r = (d * p + k) / (Jl * 2j * wd)
+    x = 2.0 * _foh_first_order(u, h, p, r).real
+    if output == 'position':
+        return x
+    xv = d / Jl * u + 2.0 * _foh_first_order(u, h, p, p * r).real
+    du = np.gradient(u, h)
+    return (d * du + k * u - c * xv - k * x) / Jl
+
+
+def _start(tau, y, f_range, h):
+    """(log sigma, omega_d) to start from: omega_d at the peak of the zero-padded Hann spectrum
+    (within ``f_range``), sigma the best of a grid of damping ratios."""
     yd = y - y.mean()
-    nfft = 16 * int(2 ** np.ceil(np.log2(t.size)))
-    spec = np.abs(np.fft.rfft(yd * np.hanning(t.size), nfft))
+    nfft = 16 * int(2 ** np.ceil(np.log2(tau.size)))
+    spec = np.abs(np.fft.rfft(yd * np.hanning(tau.size), nfft))
     freqs = np.fft.rfftfreq(nfft, h)
-    spec[freqs < 1.5 / (t[-1] - t[0])] = 0.0           # below 1.5 cycles in the window
+    spec[freqs < 1.5 / (tau[-1] - tau[0])] = 0.0           # below 1.5 cycles in the window
     if f_range is not None:
         spec[(freqs < float(f_range[0])) | (freqs > float(f_range[1]))] = 0.0
     wd0 = TWO_PI * freqs[int(np.argmax(spec))]
@@ -213,18 +307,71 @@ def fit_damped_sinusoid(t, y, t_start=None, t_end=None, coulomb: bool = False,
     costs = [np.sum(_vp_solve(tau, y, z * wd0 / np.sqrt(1 - z * z), wd0)[1] ** 2)
              for z in zetas]
     z0 = zetas[int(np.argmin(costs))]
-    x0 = np.array([np.log(z0 * wd0 / np.sqrt(1 - z0 * z0)), wd0])
+    return np.array([np.log(z0 * wd0 / np.sqrt(1 - z0 * z0)), wd0])
+
+
+def fit_damped_sinusoid(t, y, t_start=None, t_end=None, coulomb: bool = False,
+                        f_range=None, drive=None, Jl=None) -> dict:
+    """Fit y = c + exp(-sigma tau) (a cos(omega_d tau) - b sin(omega_d tau)), tau = t - t_start,
+    to the samples in [t_start, t_end] (variable projection: scipy.optimize.least_squares over
+    log sigma and omega_d, the linear c, a, b inside).  Start: omega_d at the peak of the
+    zero-padded Hann spectrum, sigma the best of a grid of damping ratios.  Returns c, amplitude
+    A = |a + j b|, phase phi (y - c = A exp(-sigma tau) cos(omega_d tau + phi)), sigma, omega_d,
+    the RMS residual and the fitted window.  ``coulomb``: the envelope with a Coulomb friction
+    (module docstring, 'fit_coulomb'), started from the plain fit; adds 'rho' and 'beta' (the
+    envelope's straight-line decrement rate [units of y per s]).  ``f_range`` (f_lo, f_hi) [Hz]:
+    where the start's spectral peak is looked for (default: everywhere; an IMU record holds
+    other modes and noise above the joint's).  ``drive`` (:func:`motor_drive`, with ``Jl``):
+    the record also holds the load's response to the motor's measured motion (module
+    docstring), subtracted for each (sigma, omega_d); 'driven' in the result is then True and
+    'drive_rms' the RMS of that response over the window."""
+    tt = np.asarray(t, dtype=float)
+    if drive is not None:
+        u_all = drive['motor']
+        if u_all.shape != np.shape(tt):
+            raise ValueError(f'motor must have the samples of t ({np.shape(tt)}), got '
+                             f'{u_all.shape}')
+        Jl = _pos('Jl', Jl)
+    t, y, t0 = _series(t, y, t_start, t_end)
+    if t.size < 16:
+        raise ValueError(f'the fit needs at least 16 samples after t_start, got {t.size}')
+    tau = t - t0
+    h = t[1] - t[0]
+    if drive is None:
+        def forced(_x):
+            return 0.0
+    else:
+        t_end_ = tt[-1] if t_end is None else float(t_end)
+        u = u_all[(tt >= t0) & (tt <= t_end_)]
+        u = u - u[0]
+
+        def forced(x):
+            return drive['scale'] * driven_response(tau, u, Jl, np.exp(x[0]), x[1],
+                                                    drive['load_damping'], drive['output'])
+    x0 = _start(tau, y, f_range, h)
+    if drive is not None:
+        # a few passes of "fit the record less the motor's share" for a start near the load's
+        # own mode (the plain step's record is mostly the motor's share)
+        for _ in range(4):
+            x0 = optimize.least_squares(
+                lambda x, yr=y - forced(x0): _vp_solve(tau, yr, np.exp(x[0]), x[1])[1],
+                _start(tau, y - forced(x0), f_range, h), x_scale=np.array([1.0, 0.01 * x0[1]]),
+                xtol=1e-10, ftol=1e-10, gtol=1e-10).x
+    wd0 = x0[1]
 
     def resid(x):
-        return _vp_solve(tau, y, np.exp(x[0]), x[1])[1]
+        return _vp_solve(tau, y - forced(x), np.exp(x[0]), x[1])[1]
 
     sol = optimize.least_squares(resid, x0, x_scale=np.array([1.0, 0.01 * wd0]),
                                  xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    sigma, wd = float(np.exp(sol.x[0])), float(sol.x[1])
+    # cos is even: the fit may land on -omega_d (b's sign flips with it); the same curve
+    sigma, wd = float(np.exp(sol.x[0])), abs(float(sol.x[1]))
+    if not (np.isfinite(sigma) and wd > 0):
+        raise ValueError(f'the fit found no oscillation (sigma {sigma:.3g}, omega_d {wd:.3g})')
     rho = 0.0
     if coulomb:
         def resid_c(x):
-            return _vp_solve(tau, y, np.exp(x[0]), x[1], x[2])[1]
+            return _vp_solve(tau, y - forced(x), np.exp(x[0]), x[1], x[2])[1]
         lo = np.array([-np.inf, 0.5 * wd, 0.0])
         hi = np.array([np.inf, 2.0 * wd, 0.99])
         best = None
@@ -236,16 +383,120 @@ def fit_damped_sinusoid(t, y, t_start=None, t_end=None, coulomb: bool = False,
                 best = s
         if best.cost < sol.cost:
             sigma, wd, rho = float(np.exp(best.x[0])), float(best.x[1]), float(best.x[2])
-    (c, a, b), r = _vp_solve(tau, y, sigma, wd, rho)
+    yf = forced(np.array([np.log(sigma), wd]))
+    (c, a, b), r = _vp_solve(tau, y - yf, sigma, wd, rho)
     amp = float(np.hypot(a, b))
     out = {'offset': float(c), 'amplitude': amp,
            'phase': float(np.arctan2(b, a)), 'sigma': sigma, 'omega_d': wd,
            'rms_residual': float(np.sqrt(np.mean(r ** 2))), 't_start': float(t0),
-           't_end': float(t[-1]), 'n_samples': int(t.size)}
+           't_end': float(t[-1]), 'n_samples': int(t.size), 'driven': drive is not None,
+           'drive_rms': float(np.sqrt(np.mean(np.square(yf)))) if drive is not None else 0.0}
     if coulomb:
         out['rho'] = rho
         out['beta'] = rho * amp * sigma
     return out
+
+
+def simulate_load(tau, u, du, Jl, sigma, wd, coulomb, x0, v0, load_damping, coulomb_velocity,
+                  output='position'):
+    """Eq 2.9's load side of one joint driven by the motor (method 'ode', module docstring):
+    J_l x'' = k_j (u - x) + d_j u' - (d_j + D_l) x' - F_c tanh(x' / v_s), x the load's
+    deviation from its rest under the constant torques (gravity), u = theta_m/N - its value at
+    tau = 0 with u' given, k_j = J_l (sigma^2 + omega_d^2), d_j + D_l = 2 sigma J_l, from
+    (x0, v0) at tau = 0; classical Runge-Kutta at the samples (u, u' linear between them).
+    Returns x (``output`` 'position') or x'' ('acceleration')."""
+    h = float(tau[1] - tau[0])
+    c = 2.0 * sigma * Jl
+    k = Jl * (sigma * sigma + wd * wd)
+    d = max(c - float(load_damping), 0.0)
+    fc, ivs, ij = float(coulomb), 1.0 / float(coulomb_velocity), 1.0 / Jl
+    n = len(tau)
+    uu, dd = [float(v) for v in u], [float(v) for v in du]
+    um = [0.5 * (a + b) for a, b in zip(uu[:-1], uu[1:])]
+    dm = [0.5 * (a + b) for a, b in zip(dd[:-1], dd[1:])]
+    tanh = math.tanh
+    x, v = float(x0), float(v0)
+    xs = [0.0] * n
+    acc = [0.0] * n
+
+    def f(ui, dui, x, v):
+        return (k * (ui - x) + d * dui - c * v - fc * tanh(v * ivs)) * ij
+    for i in range(n):
+        a1 = f(uu[i], dd[i], x, v)
+        xs[i], acc[i] = x, a1
+        if i == n - 1:
+            break
+        x2, v2 = x + 0.5 * h * v, v + 0.5 * h * a1
+        a2 = f(um[i], dm[i], x2, v2)
+        x3, v3 = x + 0.5 * h * v2, v + 0.5 * h * a2
+        a3 = f(um[i], dm[i], x3, v3)
+        x4, v4 = x + h * v3, v + h * a3
+        a4 = f(uu[i + 1], dd[i + 1], x4, v4)
+        x, v = x + h / 6 * (v + 2 * v2 + 2 * v3 + v4), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+    return np.asarray(xs if output == 'position' else acc)
+
+
+def fit_load_ode(t, y, Jl, t_start=None, t_end=None, output='position', motor=None,
+                 load_damping=0.0, scale=1.0, coulomb_velocity=None, f_range=None) -> dict:
+    """Method 'ode' (module docstring): the record as c + g :func:`simulate_load` over the
+    window (output error; c the offset, g = ``scale`` the record's units per load radian), its
+    (sigma, omega_d, F_c, x0, v0) by scipy.optimize.least_squares (F_c >= 0), started from the
+    'fit_coulomb' envelope (with the motor's motion when given): its sigma, omega_d, its
+    Coulomb decrement as F_c and its amplitude and phase at t_start as the state.  ``motor``
+    theta_m / N at the samples of ``t`` (None: held still); ``coulomb_velocity`` v_s [rad/s]
+    of the tanh (the nominal model's).  Returns sigma, omega_d, coulomb (F_c [N m]), offset,
+    rms_residual, the window and 'start' (the envelope fit)."""
+    vs = _pos('coulomb_velocity', coulomb_velocity)
+    Jl = _pos('Jl', Jl)
+    tt = np.asarray(t, dtype=float)
+    u_all = np.zeros(tt.shape) if motor is None else np.asarray(motor, dtype=float)
+    drive = motor_drive(u_all, load_damping, scale, output)
+    start = fit_damped_sinusoid(t, y, t_start, t_end, coulomb=True, f_range=f_range,
+                                drive=drive if motor is not None else None, Jl=Jl)
+    tw, yw, t0 = _series(t, y, t_start, t_end)
+    tau = tw - t0
+    u = u_all[(tt >= t0) & (tt <= tw[-1])]
+    u = u - u[0]
+    h = tau[1] - tau[0]
+    du = np.gradient(u, h)
+    sig0, wd0 = start['sigma'], start['omega_d']
+    wn2 = sig0 * sig0 + wd0 * wd0
+    g = float(scale)
+    # the envelope's free part at t_start: (1 - rho) a, its rate -sigma a - (1 - rho) b omega_d
+    amp, ph, rho = start['amplitude'], start['phase'], start.get('rho', 0.0)
+    a, b = amp * np.cos(ph), amp * np.sin(ph)
+    y0, dy0 = (1 - rho) * a, -sig0 * a - (1 - rho) * b * wd0
+    if output == 'position':
+        x0, v0 = y0 / g, dy0 / g
+    else:
+        x0, v0 = -y0 / (g * wn2), -dy0 / (g * wn2)
+    # the envelope's Coulomb decrement beta as F_c (module docstring; for an acceleration
+    # beta is omega_n^2 times the position's)
+    fc0 = abs(np.pi * Jl * np.sqrt(wn2) * start.get('beta', 0.0) / (2 * g))
+    if output == 'acceleration':
+        fc0 /= wn2
+    cs = max(abs(x0), 1e-9)
+
+    def resid(p):
+        r = yw - g * simulate_load(tau, u, du, Jl, np.exp(p[0]), p[1], p[2], p[3], p[4],
+                                   load_damping, vs, output)
+        return r - r.mean()
+    x_init = np.array([np.log(sig0), wd0, fc0, x0, v0])
+    lo = np.array([-np.inf, 0.5 * wd0, 0.0, -np.inf, -np.inf])
+    hi = np.array([np.inf, 2.0 * wd0, np.inf, np.inf, np.inf])
+    sol = optimize.least_squares(resid, np.clip(x_init, lo + 1e-12, hi - 1e-12),
+                                 bounds=(lo, hi),
+                                 x_scale=np.array([1.0, 0.01 * wd0, max(fc0, 1.0), cs,
+                                                   cs * np.sqrt(wn2)]),
+                                 xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    r = sol.fun
+    sim = g * simulate_load(tau, u, du, Jl, np.exp(sol.x[0]), sol.x[1], sol.x[2], sol.x[3],
+                            sol.x[4], load_damping, vs, output)
+    return {'sigma': float(np.exp(sol.x[0])), 'omega_d': float(sol.x[1]),
+            'coulomb': float(sol.x[2]), 'x0': float(sol.x[3]), 'v0': float(sol.x[4]),
+            'offset': float(np.mean(yw - sim)), 'rms_residual': float(np.sqrt(np.mean(r ** 2))),
+            't_start': float(t0), 't_end': float(tw[-1]), 'n_samples': int(tw.size),
+            'start': start, 'nfev': int(sol.nfev)}
 
 
 @dataclass
@@ -254,7 +505,10 @@ class StepIdResult:
     ``omega_n`` [rad/s], the joint's ``kj`` [N m/rad] and ``dj`` [N m s/rad] for the given
     ``Jl``; the overshoots x1, x2 at t1, t2 (from the final value, or the acceleration's
     offset); the source and method; for the fit, its offset (final value / acceleration
-    offset) and RMS residual."""
+    offset) and RMS residual.  ``dj`` is the reducer's damping: eq 5.6's ``d_decay`` (2 sigma
+    J_l, the decay's whole damping) less ``load_damping`` (D_l, module docstring; 0 when none
+    was given); ``driven``: the fit modelled the motor's measured motion (module docstring),
+    ``drive_rms`` the RMS of the load's response to it over the window [units of y]."""
     delta: float
     zeta: float
     omega_d: float
@@ -271,6 +525,10 @@ class StepIdResult:
     offset: float
     rms_residual: float = float('nan')
     coulomb: float = float('nan')       # 'fit_coulomb', position source: F_c [N m], load side
+    d_decay: float = float('nan')       # eq 5.6: 2 sigma J_l = d_j + D_l
+    load_damping: float = 0.0           # the D_l subtracted from d_decay
+    driven: bool = False
+    drive_rms: float = 0.0
 
     @property
     def f_d(self) -> float:
@@ -279,7 +537,9 @@ class StepIdResult:
 
 
 def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 'fit',
-                       t_start=None, t_end=None, final_value=None, f_range=None) -> StepIdResult:
+                       t_start=None, t_end=None, final_value=None, f_range=None, motor=None,
+                       load_damping: float = 0.0, scale: float = 1.0,
+                       coulomb_velocity=None) -> StepIdResult:
     """k_j and d_j of one joint from its load-side response y(t) to a motor-side step (sec 5.3).
     ``source`` 'position' (load angle) or 'acceleration' (load-side acceleration, any scale and
     offset); ``method`` 'fit', 'peaks' or 'fit_coulomb' (module docstring); ``t_start``: where
@@ -287,15 +547,43 @@ def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 
     end of the window. For the peaks method ``final_value`` is the level the overshoots are
     measured from (default: the mean of the last fifth of the window for a position, 0 for an
     acceleration: pass the offset if the signal has one). ``f_range``: the fit's search band for
-    the damped frequency [Hz] (:func:`fit_damped_sinusoid`)."""
+    the damped frequency [Hz] (:func:`fit_damped_sinusoid`).  ``motor``: theta_m / N [rad, load
+    side] at the samples of ``t``: the fit models the load's response to the motor's measured
+    motion (module docstring, a fit method only; ``scale`` the record's units per load radian
+    (rad/s^2 for an acceleration), e.g. the IMU's lever arm); ``load_damping`` D_l [N m s/rad]
+    (the nominal model's) is subtracted from eq 5.6's damping (and sets G's zero).  Method
+    'ode' needs ``coulomb_velocity`` (v_s of the friction's tanh, the nominal model's) and
+    takes ``motor`` and ``scale`` the same way (:func:`fit_load_ode`); its F_c comes from both
+    sources."""
     if source not in SOURCES:
         raise ValueError(f'source must be one of {list(SOURCES)}, got {source!r}')
     if method not in METHODS:
         raise ValueError(f'method must be one of {list(METHODS)}, got {method!r}')
     Jl = _pos('Jl', Jl)
-    if method in ('fit', 'fit_coulomb'):
-        fit = fit_damped_sinusoid(t, y, t_start, t_end, coulomb=method == 'fit_coulomb',
-                                  f_range=f_range)
+    drive = None
+    if motor is not None:
+        if method == 'peaks':
+            raise ValueError("the motor's motion is modelled by a fit method ('fit' or "
+                             "'fit_coulomb'), not by 'peaks'")
+        drive = motor_drive(motor, load_damping, scale, source)
+    else:
+        motor_drive(np.zeros(3), load_damping, scale)           # the same checks
+    load_damping = float(load_damping)
+    drive_rms = 0.0
+    if method in ('fit', 'fit_coulomb', 'ode'):
+        if method == 'ode':
+            if coulomb_velocity is None:
+                raise ValueError("method 'ode' needs coulomb_velocity (v_s of the friction's "
+                                 "tanh, the nominal model's)")
+            ode = fit_load_ode(t, y, Jl, t_start, t_end, source, motor, load_damping, scale,
+                               coulomb_velocity, f_range)
+            # the extrema below from the envelope that started it, at the ODE's sigma, omega_d
+            fit = dict(ode['start'], sigma=ode['sigma'], omega_d=ode['omega_d'],
+                       offset=ode['offset'], rms_residual=ode['rms_residual'])
+        else:
+            fit = fit_damped_sinusoid(t, y, t_start, t_end, coulomb=method == 'fit_coulomb',
+                                      f_range=f_range, drive=drive, Jl=Jl)
+        drive_rms = fit['drive_rms']
         sigma, wd, phi, amp = fit['sigma'], fit['omega_d'], fit['phase'], fit['amplitude']
         # extrema of exp(-sigma tau) cos(wd tau + phi): tan(wd tau + phi) = -sigma / wd
         k = np.ceil((phi + np.arctan2(sigma, wd)) / np.pi)
@@ -312,6 +600,8 @@ def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 
         offset, rms = fit['offset'], fit['rms_residual']
         fc = float(np.pi * Jl * ld['omega_n'] * fit['beta'] / 2) \
             if method == 'fit_coulomb' and source == 'position' else float('nan')
+        if method == 'ode':
+            fc = ode['coulomb']
     else:
         fc = float('nan')
         if final_value is None:
@@ -323,6 +613,7 @@ def identify_from_step(t, y, Jl: float, source: str = 'position', method: str = 
         x1, x2, t1, t2 = overshoot_peaks(t, y, float(final_value), t_start, t_end)
         ld = log_decrement(x1, x2, t1, t2)
         offset, rms = float(final_value), float('nan')
-    kj, dj = joint_parameters(ld['delta'], ld['omega_d'], Jl)
-    return StepIdResult(ld['delta'], ld['zeta'], ld['omega_d'], ld['omega_n'], kj, dj, Jl,
-                        x1, x2, t1, t2, source, method, offset, rms, fc)
+    kj, d_decay = joint_parameters(ld['delta'], ld['omega_d'], Jl)
+    return StepIdResult(ld['delta'], ld['zeta'], ld['omega_d'], ld['omega_n'], kj,
+                        d_decay - load_damping, Jl, x1, x2, t1, t2, source, method, offset, rms,
+                        fc, d_decay, load_damping, drive is not None, drive_rms)

@@ -174,3 +174,153 @@ def test_coulomb_envelope_separates_friction_from_damping():
     ra = identify_from_step(t[5:-5], acc[5:-5], JL, 'acceleration', 'fit_coulomb',
                             f_range=(5.0, 20.0))
     assert ra.dj == pytest.approx(DJ, rel=0.08) and ra.kj == pytest.approx(KJ, rel=0.01)
+
+
+# ---- the motor as it moved, and the load side's own damping (step_id module docstring) ------
+# A J1-like two-mass joint (eq 2.2 with eq 2.9's load-side viscous friction D_l and optionally
+# its Coulomb friction) in the servo's sampled P-PI cascade (eq 2.12: trapezoidal integrator,
+# backward-difference encoder velocity, torque held over the sample), stepped by the
+# identification's motor-side profile (shaping.identification_step) without feedforward.
+TM_JM, TM_JL, TM_N, TM_K, TM_D, TM_DM, TM_DL = 0.004, 47.8, 145.0, 1.3e5, 150.0, 0.0014, 14.7
+TABLE_3_1_J1 = (10.0, 0.23, 0.1)        # Kp [1/s], Kv [N m s/rad], Ki [N m/rad]
+STIFF = (60.0, 3.0, 30.0)                # a servo that nearly holds the motor after the move
+ID_T0 = 0.1 + 0.16 + 0.01                # the end of the move (+10 ms), as shaping.identify
+ID_WINDOW = (ID_T0, ID_T0 + 0.98)
+
+
+def _two_mass_step(gains, fc=0.0, amplitude=0.1, substeps=4):
+    """(t, theta_m / N, theta_l, theta_l'') of the sampled loop (RK4 within each 0.5 ms)."""
+    from flexbot_tuning.shaping import identification_step
+    kp, kv, ki = gains
+    q, dq, _ = identification_step(0, np.zeros(6), DT, amplitude=amplitude, rest=0.1)
+    ref, dref = q[:, 0] * TM_N, dq[:, 0] * TM_N
+
+    def f(x, u):
+        tm, wm, tl, wl = x
+        tau = TM_K * (tm / TM_N - tl) + TM_D * (wm / TM_N - wl)
+        return np.array([wm, (u - TM_DM * wm - tau / TM_N) / TM_JM, wl,
+                         (tau - TM_DL * wl - fc * np.tanh(wl / 0.005)) / TM_JL])
+    n = ref.size
+    x = np.zeros(4)
+    out = np.zeros((n, 3))
+    integ = ev_prev = tm_prev = 0.0
+    h = DT / substeps
+    for i in range(n):
+        v = (x[0] - tm_prev) / DT
+        tm_prev = x[0]
+        ev = kp * (ref[i] - x[0]) + dref[i] - v
+        integ += 0.5 * DT * ki * (ev + ev_prev)
+        ev_prev = ev
+        u = kv * ev + integ
+        out[i] = x[0] / TM_N, x[2], f(x, u)[3]
+        for _ in range(substeps):
+            k1 = f(x, u)
+            k2 = f(x + 0.5 * h * k1, u)
+            k3 = f(x + 0.5 * h * k2, u)
+            k4 = f(x + h * k3, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return np.arange(n) * DT, out[:, 0], out[:, 1], out[:, 2]
+
+
+@pytest.mark.parametrize('gains', [TABLE_3_1_J1, STIFF], ids=['table_3_1', 'stiff'])
+def test_the_motor_driven_fit_recovers_d_j_where_eq_5_6_reads_the_loop(gains):
+    """Eq 5.6 on the decay reads d_j + D_l plus whatever the motor's motion adds (Table 3.1's
+    loop: the motor swings with the load, the record is the closed loop's; a stiff servo: +28 %
+    as J1 on the stack, README); with the motor's measured motion and D_l the fit gives k_j and
+    d_j back, from the position and from the acceleration."""
+    t, um, ql, al = _two_mass_step(gains)
+    old = identify_from_step(t, ql, TM_JL, 'position', 'fit', *ID_WINDOW)
+    assert abs(old.dj / TM_D - 1) > 0.25
+    for source, y in (('position', ql), ('acceleration', 2.0 * al + 0.3)):
+        new = identify_from_step(t, y, TM_JL, source, 'fit', *ID_WINDOW, f_range=(4.0, 16.0),
+                                 motor=um, load_damping=TM_DL,
+                                 scale=2.0 if source == 'acceleration' else 1.0)
+        assert new.driven and new.drive_rms > 0
+        assert new.kj == pytest.approx(TM_K, rel=2e-3), source
+        assert new.dj == pytest.approx(TM_D, rel=0.01), source
+        assert new.d_decay == pytest.approx(TM_D + TM_DL, rel=0.01)
+        assert new.load_damping == TM_DL
+    # the motor's share alone, D_l not given: about d_j + D_l (G's zero then takes D_l for
+    # reducer damping, which counts where the motor moves a lot: Table 3.1's loop -3.6 %)
+    nod = identify_from_step(t, ql, TM_JL, 'position', 'fit', *ID_WINDOW, motor=um)
+    assert nod.dj == pytest.approx(TM_D + TM_DL, rel=0.01 if gains == STIFF else 0.05)
+
+
+def test_the_motor_driven_fit_with_coulomb_friction():
+    """The same with the load's Coulomb friction (15 N m, tanh-smoothed as the sim does) and a
+    0.2 rad step under the stiff servo: the Coulomb envelope's averaging, which the response to
+    the motor (linear, without the friction) does not share, is what is left (+5.6 %; +13 % at
+    0.1 rad), against +29 % from the Coulomb fit alone.  (Its residual is not below the Coulomb
+    fit's here: the motor's residual is 3 % of the load's ringing, 0.4 % on J1 on the stack.)"""
+    t, um, ql, _ = _two_mass_step(STIFF, fc=15.0, amplitude=0.2)
+    old = identify_from_step(t, ql, TM_JL, 'position', 'fit_coulomb', *ID_WINDOW)
+    new = identify_from_step(t, ql, TM_JL, 'position', 'fit_coulomb', *ID_WINDOW, motor=um,
+                             load_damping=TM_DL)
+    assert old.dj / TM_D - 1 > 0.2
+    assert new.dj == pytest.approx(TM_D, rel=0.1)
+    assert abs(new.dj / TM_D - 1) < 0.5 * abs(old.dj / TM_D - 1)
+    assert new.kj == pytest.approx(TM_K, rel=0.01)
+
+
+def test_motor_drive_bad_input():
+    y = eq_5_1(T)
+    with pytest.raises(ValueError, match='samples of t'):
+        identify_from_step(T, y, JL, motor=np.zeros(T.size - 1))
+    with pytest.raises(ValueError, match='finite'):
+        identify_from_step(T, y, JL, motor=np.full(T.size, np.nan))
+    with pytest.raises(ValueError, match="'peaks'"):
+        identify_from_step(T, y, JL, method='peaks', motor=np.zeros(T.size))
+    with pytest.raises(ValueError, match='load_damping'):
+        identify_from_step(T, y, JL, load_damping=-1.0)
+    with pytest.raises(ValueError, match='scale'):
+        identify_from_step(T, y, JL, motor=np.zeros(T.size), scale=0.0)
+    # a motor at rest is no motion at all: the plain fit's numbers, d_j less D_l
+    plain = identify_from_step(T, y, JL)
+    held = identify_from_step(T, y, JL, motor=np.full(T.size, 0.3), load_damping=20.0)
+    assert held.kj == pytest.approx(plain.kj, rel=1e-9)
+    assert held.dj == pytest.approx(plain.dj - 20.0, rel=1e-9)
+    assert held.d_decay == pytest.approx(plain.dj, rel=1e-9)
+
+
+@pytest.mark.parametrize('source', ['position', 'acceleration'])
+def test_the_ode_fit_models_the_friction_exactly(source):
+    """Method 'ode' (the load's ODE with the tanh Coulomb friction, driven by the motor's
+    measured motion): on the stiff servo with 15 N m of friction and a 0.1 rad step, where the
+    Coulomb envelope with the motor's motion is off by +13 % (+16 % from the acceleration), it
+    gives k_j, d_j and F_c back."""
+    t, um, ql, al = _two_mass_step(STIFF, fc=15.0)
+    y = ql if source == 'position' else 1.5 * al - 0.2
+    kw = dict(f_range=(4.0, 16.0), motor=um, load_damping=TM_DL,
+              scale=1.0 if source == 'position' else 1.5)
+    env = identify_from_step(t, y, TM_JL, source, 'fit_coulomb', *ID_WINDOW, **kw)
+    ode = identify_from_step(t, y, TM_JL, source, 'ode', *ID_WINDOW, coulomb_velocity=0.005,
+                             **kw)
+    assert env.dj / TM_D - 1 > 0.1
+    assert ode.dj == pytest.approx(TM_D, rel=0.01)
+    assert ode.kj == pytest.approx(TM_K, rel=1e-3)
+    assert ode.coulomb == pytest.approx(15.0, rel=0.02)
+    assert ode.rms_residual < 0.2 * env.rms_residual
+
+
+def test_the_ode_fit_on_a_friction_dominated_decay():
+    """J2's case (README): a stiff joint ringing at 0.6 mrad with 15 N m of friction, about 5 %
+    of its spring torque, decays mostly by friction; the envelope reads it as +29 % of d_j even
+    with the motor held, the ODE not."""
+    from scipy.integrate import solve_ivp
+    jl, kj, dj, dl, fc = 30.0, 4.5e5, 320.0, 14.7, 15.0
+
+    def rhs(_t, z):
+        x, v = z
+        return [v, (-kj * x - (dj + dl) * v - fc * np.tanh(v / 0.005)) / jl]
+    t = np.arange(0.0, 0.98, DT)
+    x = solve_ivp(rhs, (0.0, t[-1]), [6e-4, 0.0], t_eval=t, rtol=1e-10, atol=1e-14,
+                  method='LSODA').y[0] + 0.0123
+    env = identify_from_step(t, x, jl, 'position', 'fit_coulomb', load_damping=dl)
+    ode = identify_from_step(t, x, jl, 'position', 'ode', load_damping=dl,
+                             coulomb_velocity=0.005)
+    assert env.dj / dj - 1 > 0.2
+    assert ode.dj == pytest.approx(dj, rel=0.02) and ode.kj == pytest.approx(kj, rel=2e-3)
+    assert ode.coulomb == pytest.approx(fc, rel=0.03)
+    assert ode.offset == pytest.approx(0.0123, abs=1e-6)
+    with pytest.raises(ValueError, match='coulomb_velocity'):
+        identify_from_step(t, x, jl, 'position', 'ode')
