@@ -50,3 +50,42 @@ def test_freed_large_blocks_leave_the_process():
 def test_a_threshold_outside_glibcs_bounds_is_refused(bad):
     with pytest.raises(ValueError, match='threshold'):
         release_large_blocks(bad)
+
+
+# Small blocks freed below one that stays, as the points of a long trajectory message among
+# the objects a run keeps: glibc returns a heap's free space only from its top, so they stay
+# in RSS until trim() gives their pages back.
+TRIM_CHILD = """
+import sys
+from flexbot_runtime.heap import release_large_blocks, trim
+release_large_blocks()
+def rss():
+    with open('/proc/self/statm') as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+before = rss()
+blocks = [bytearray(1000) for _ in range(60000)]     # ~60 MB of 1 kB blocks from malloc
+keep = bytearray(1000)                                # above them: the heap's top stays used
+del blocks
+freed = rss() - before
+released = trim() if sys.argv[1] == 'trim' else None
+print(freed, rss() - before, released)
+"""
+
+
+def _after_free(mode):
+    out = subprocess.run([sys.executable, '-c', TRIM_CHILD, mode], capture_output=True,
+                         text=True, timeout=60, check=True).stdout
+    freed, after, released = out.strip().splitlines()[-1].split()
+    return float(freed), float(after), released
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux') or not ctypes.util.find_library('c'),
+                    reason='glibc only')
+def test_trim_returns_the_free_chunks_inside_the_heap():
+    kept, still, _ = _after_free('none')
+    assert kept > 40.0 and still > 40.0, \
+        f'the test no longer shows the retention ({kept:.1f} MB after the free)'
+    kept, after, released = _after_free('trim')
+    assert kept > 40.0, f'the test no longer shows the retention ({kept:.1f} MB)'
+    assert after < 10.0 and released == 'True', \
+        f'{after:.1f} MB of ~60 MB freed stayed after trim() (returned {released})'
