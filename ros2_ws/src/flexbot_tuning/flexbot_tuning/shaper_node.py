@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Imu
 
 from flexbot_runtime.codecs import ImuCodec
+from flexbot_runtime.heap import trim
 from flexbot_runtime.rclpy_private import take_queued
 from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -173,6 +174,9 @@ class ServicePort(ServoPort):
             req.feedforward_joints = [JOINT_NAMES[j] for j in js]
             req.feedforward_torque = _flat([what.feedforward[j] for j in js])
         r = self.call(self.c_traj, req)
+        del req
+        trim()      # the request's points (24,201 on the square; with the servo in this process
+        #             its copy too): their small blocks' pages back to the system
         if not r.success:
             raise ShapingError(f'servo refused {what.label or what.task}: {r.message}')
         return r.samples
@@ -199,9 +203,15 @@ class ServicePort(ServoPort):
 
         def a(x):
             return np.asarray(x, dtype=float).reshape(n, 6) if n else np.zeros((0, 6))
-        return Run(r.result.status, r.message, self.dt, a(s.motor_position_ref),
-                   a(s.motor_position), a(s.load_position_ref), a(s.load_position),
-                   a(s.feedforward), imu, pre)
+        run = Run(r.result.status, r.message, self.dt, a(s.motor_position_ref),
+                  a(s.motor_position), a(s.load_position_ref), a(s.load_position),
+                  a(s.feedforward), imu, pre)
+        # the iteration's messages (this response, its C and serialised copies) are freed by
+        # now: their small blocks' pages back to the system (flexbot_runtime.heap.trim: the
+        # square left ~66 MB free in glibc's arenas otherwise)
+        del r, s
+        trim()
+        return run
 
     def gains(self):
         r = self.call(self.c_gains, GetGains.Request())
