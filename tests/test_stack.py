@@ -212,6 +212,10 @@ def test_cpu_affinity_parameter_pins_or_refuses(ros_env):
       'servo_supervisor:status_rate:=0.0'], 'status_rate out of range'),
     (['ros2', 'run', 'flexbot_sim', 'sim', '--ros-args', '-p', 'lockstep_timeout:=-1.0'],
      'lockstep_timeout out of range'),
+    (['ros2', 'run', 'flexbot_tuning', 'identifier', '--ros-args', '-p',
+      'two_mass_band:=[30.0, 2.0]'], 'two_mass_band must be [low, high]'),
+    (['ros2', 'run', 'flexbot_tuning', 'shaper', '--ros-args', '-p', 'service_timeout:=0.0'],
+     'service_timeout out of range'),
 ])
 def test_a_bad_start_parameter_exits_2_saying_which(processes, argv, says):
     proc = processes.start(argv)

@@ -27,11 +27,11 @@ import time
 import numpy as np
 import rclpy
 import rclpy.duration
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 
+from flexbot_runtime.params import describe
 from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -50,8 +50,7 @@ ACTION = '/flexbot/identification/identify'
 SERVO = '/flexbot/servo'
 
 
-def _desc(text, **kw):
-    return ParameterDescriptor(description=text, **kw)
+_desc = describe          # flexbot_runtime.params: a descriptor, with a range when given
 
 
 def goal_to_dict(goal):
@@ -88,26 +87,40 @@ class IdentifierNode(Node):
         dp = self.declare_parameter
         dp('params_file', '', _desc('nominal robot parameter file (default: '
                                     'flexbot_description m16ib20_nominal.yaml)'))
-        dp('rate', 2000.0, _desc('servo sample rate [Hz] (validation of the band)'))
-        dp('block_duration', idf.DEFAULT_BLOCK, _desc('seconds of sweep per servo iteration'))
-        dp('fade', idf.DEFAULT_FADE, _desc('raised-cosine fade at each end of a sweep block [s]'))
+        dp('rate', 2000.0, _desc('servo sample rate [Hz] (validation of the band)', 10.0,
+                                        20000.0))
+        dp('block_duration', idf.DEFAULT_BLOCK, _desc('seconds of sweep per servo iteration',
+                                                        0.5, 3600.0))
+        dp('fade', idf.DEFAULT_FADE, _desc('raised-cosine fade at each end of a sweep block [s]',
+                                                0.0, 60.0))
         dp('tone_excursion', idf.TONE_EXCURSION,
            _desc('bound [rad, load side] of the predicted excursion of a sine-by-sine tone; '
-                 'each tone\'s torque is lowered to meet it (identification.tone_excursion)'))
-        dp('resolution', idf.DEFAULT_RESOLUTION, _desc('bin width of the sweep H1 [Hz]'))
-        dp('min_coherence', idf.MIN_COHERENCE, _desc('points below it are left out of the fit'))
+                 'each tone\'s torque is lowered to meet it (identification.tone_excursion)',
+                 1e-4, 10.0))
+        dp('resolution', idf.DEFAULT_RESOLUTION, _desc('bin width of the sweep H1 [Hz]', 1e-3,
+                                                                100.0))
+        dp('min_coherence', idf.MIN_COHERENCE, _desc('points below it are left out of the fit',
+                                                             0.0, 1.0))
         dp('two_mass_band', list(idf.TWO_MASS_BAND), _desc('fit band of eq 2.7, J1-J3 [Hz]'))
         dp('inertia_band', list(idf.INERTIA_BAND), _desc('fit band of eq 3.17, J4-J6 [Hz]'))
         dp('record_dir', 'out/identification', _desc('where goal.record and the step\'s IMU '
                                                      'record go'))
-        dp('service_timeout', 10.0, _desc('seconds to wait for a servo service'))
-        dp('iteration_timeout', 600.0, _desc('wall-clock limit of one servo iteration [s]'))
+        dp('service_timeout', 10.0, _desc('seconds to wait for a servo service', 0.1,
+                                                    3600.0))
+        dp('iteration_timeout', 600.0, _desc('wall-clock limit of one servo iteration [s]',
+                                                     1.0, 86400.0))
         dp('step_load_source', 'imu',
            _desc("where the step method's k_j, d_j come from: 'imu' (the tool IMU, "
                  "/flexbot/imu, as sec 5.4 measured the robot) or 'load_position' "
                  "(/flexbot/load/joint_states: a real robot's load-side encoder; in the "
                  "simulator its ground truth, for sim studies only). The other is reported "
                  "beside it when there", read_only=True))
+        for name in ('two_mass_band', 'inertia_band'):       # a bad start: exit 2
+            band = list(self.get_parameter(name).value)
+            if len(band) != 2 or not all(math.isfinite(x) for x in band) or \
+                    not 0.0 < band[0] < band[1]:
+                raise ValueError(f'{name} must be [low, high] with 0 < low < high Hz, got '
+                                 f'{band}')
         self.step_source = self.get_parameter('step_load_source').value
         if self.step_source not in idf.STEP_SOURCES:
             raise ValueError(f'step_load_source must be one of {list(idf.STEP_SOURCES)}, '

@@ -27,6 +27,7 @@ from sensor_msgs.msg import Imu
 
 from flexbot_runtime.codecs import ImuCodec
 from flexbot_runtime.heap import trim
+from flexbot_runtime.params import describe
 from flexbot_runtime.rclpy_private import take_queued
 from flexbot_runtime.spinning import run_supervision_node
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -232,14 +233,14 @@ class ShaperNode(Node):
     def __init__(self, **kwargs):
         super().__init__('shaper', **kwargs)
         d = ParameterDescriptor
-        self.declare_parameter('rate', 2000.0, d(description='servo sample rate [Hz]',
-                                                 read_only=True))
+        self.declare_parameter('rate', 2000.0, describe('servo sample rate [Hz]', 10.0, 20000.0,
+                                                        read_only=True))
         self.declare_parameter('params_file', '', d(
             description='nominal robot model (J_l per posture, gear ratios, limits); empty = '
             'flexbot_description config/m16ib20_nominal.yaml', read_only=True))
-        self.declare_parameter('service_timeout', 30.0, d(
-            description='wall-clock limit of one servo service call [s] (run_iteration: '
-            'this + 60 s)'))
+        self.declare_parameter('service_timeout', 30.0, describe(
+            'wall-clock limit of one servo service call [s] (run_iteration: this + 60 s)',
+            0.1, 3600.0))
         self.declare_parameter('plot_dir', '', d(
             description='directory for the plots of each goal (empty = no plots)'))
         self.declare_parameter('step_load_source', 'imu', d(
