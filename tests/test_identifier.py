@@ -227,13 +227,14 @@ def test_j2_sweep_load_side_from_the_imu(idstack):
 
 def test_step_log_decrement(idstack):
     """The plain step (ilc_iterations 0) runs through the action and both sources give an
-    estimate.  Not the 5 % / 25 % targets: under the Table 3.1 pid gains the motor is not held
-    tightly (measured here: zeta 0.30, f_d 8.8 Hz against the locked-motor 8.3 Hz of eq 5.1's
-    assumption, k_j +26 %); the ILC step below is the one to use."""
+    estimate.  Under the Table 3.1 pid gains the motor is not held (eqs 5.5-5.6 as printed:
+    k_j +29 %, d_j x7.5 from the IMU); the fit with the motor's measured motion gives k_j
+    (measured +0.4 %, ground truth -1.7 %) but not d_j (-27 % / -40 %): the ILC step below is
+    the one to use."""
     r, status, fb = idstack.send(joint='joint_1', method='step', ilc_iterations=0)
     assert r.success, r.message
     tm, _ = truth_two_mass(0)
-    assert r.k_j == pytest.approx(tm.kj, rel=0.5)
+    assert r.k_j == pytest.approx(tm.kj, rel=0.1)
     assert math.isfinite(r.d_j) and r.d_j > 0
     assert 'k_j_imu' in r.parameter_names and 'k_j_load_position' in r.parameter_names, \
         r.message
