@@ -32,10 +32,11 @@ with D = c_k I in (x/u, J/J(x_1)), i.e. in the gains themselves D_k = c_k diag(u
 positive definite.  ``scaling='amplitude'``: u_i = a_i x_1,i, the gain's perturbation amplitude
 (a_i = 0.1 relative: "10 % of their initial value", sec 3.7), c_k = 1; ``'relative'``:
 u_i = x_1,i, c_k = 1; ``'adaptive'`` (default): the amplitude unit with the factor c_k of
-:class:`AdaptiveScale` (1 at the start, doubled after a window of updates in a consistent
-direction whose log-slope did not fall, halved on a reversal, a falling log-slope, a step the
-barrier or the sampled check cut, and reset on an unstable iteration; 1/64 <= c_k <= 16).  Why
-the amplitude unit: the centre moves once per iteration while the sliding-window estimate only
+:class:`AdaptiveScale` (1 at the start, doubled at most every 5 updates while the measured
+cost keeps falling at a steady log-rate along a consistent direction; halved on a reversal, on
+the measured rate falling (not below 1), on a falling log-slope, on a step the barrier or the
+sampled check cut, and reset on an unstable iteration; 1/64 <= c_k <= 16).  Why the amplitude
+unit: the centre moves once per iteration while the sliding-window estimate only
 renews 1/N of its data per iteration, so the loop gain per iteration alpha lambda(Hessian in
 units u) must stay well below 1/N; in amplitude units a Hessian of order 1 in relative gains
 becomes a^2 = 0.01 and alpha_0 = 0.5 converges (test: a quadratic of relative Hessian ~3
@@ -400,35 +401,54 @@ class AdaptiveScale:
     delay stays stable only while its loop gain per iteration (alpha c_k lambda of the Hessian
     in amplitude units) is small against 1/delay, so c_k may grow only where the curvature
     along the path is small against the slope, i.e. where the cost falls by a steady
-    factor per step.  The evidence used, per update k (after the window is full):
+    factor per step.  The measured costs show that with a much shorter lag than the gradient
+    estimate, so the growth is decided on them.  The evidence used, per update k (after the
+    window is full):
 
     * the unit descent direction d_k (the scaled combined gradient of eq 3.11, cost and
       barrier) and the log-slope s_k = ||dJ/d(x/x_1)|| / Jbar_k, where Jbar_k is the mean
       measured cost of the last ``level`` iterations (one period of the slowest perturbation:
-      the perturbation's linear terms mostly cancel in it).  Near a minimum s_k falls (the
-      gradient vanishes while J does not); on a cost that keeps falling by a steady factor
-      (J ~ prod x_i^-p_i) s_k stays constant;
+      the perturbation's linear terms mostly cancel in it);
+    * the measured descent rate r_k (computed by :class:`ExtremumSeeker`, argument ``rate`` of
+      :meth:`update`): r_k = -(ln Lbar_k - ln Lbar_(k-M)) / ||mean ln x_c, last ``level``
+      iterations - the same M iterations before|| with M = ``span``, Lbar the mean over
+      ``level`` iterations of the measured cost with the perturbation's first-order part
+      removed (J_n - J(x_1) g_rel . eps_n, g_rel the current estimate) and x_c the centre each
+      iteration ran at.  It lags the centre by ~(level + M)/2 iterations, not 20-30.  On a cost
+      that falls by a steady factor (J ~ prod x_i^-p_i) r_k stays at ~||p||; approaching a
+      minimum it falls to 0 and turns negative past it;
     * **reversal**: d_k . d_(k-L) < 0 with L = ``reversal_lag`` (half the window): the path
       crossed a minimum along the direction it took L updates ago -> c halves;
+    * **rate fell**: c > 1 and r_k <= 0 or r_k < ``rate_fall`` r_(k-M) -> c halves, not below
+      1 (the measured cost stopped falling at the pace it did: the growth is undone update by
+      update, the amplitude D_k is kept);
     * **falling slope**: s_k < ``fall`` s_(k-N) (N = ``period``, the estimator's window) since
       the last change -> c halves (approaching a minimum; the delayed loop would overshoot);
-    * **consistent**: N updates since the last change, d_k . d_(k-N) > ``consistent`` and
-      s_k >= ``keep`` s_(k-N) -> c doubles (up to ``c_max``).  One doubling per window at most:
-      faster growth outruns the estimator's lag (measured on the quadratic bowl of the tuner's
-      tests, optimum at Table 3.1's final gains: doubling every 10 updates ends 65 iterations
-      at 476 instead of 314 and diverges over 300; the default rule converges there as the
-      amplitude scaling does);
+    * **consistent** (M = ``span``, default min(5, N)): M updates since the last change,
+      d_k . d_(k-M) > ``consistent``, r_k > 0, r_(k-M) > 0, r_k >= ``rate_keep`` r_(k-M) and
+      (once N updates are in) s_k >= ``keep`` s_(k-N) -> c doubles (up to ``c_max``): one
+      doubling per M = 5 updates at most, while the measured cost keeps falling at a steady
+      rate along a steady direction.  Before (one doubling per N = 20 updates on s_k alone;
+      doubling every 10 on s_k overshot the bowl below, 476 after 65 iterations, and diverged
+      over 300) c reached 4 on J1's 65 iterations;
     * :meth:`cut` (the step-size tree had to shorten the step for the barrier's domain [3] or
       the servo's sampled check [4], or refused it) halves c; :meth:`reset` (an unstable or
       refused iteration: the estimator restarts) sets c back to min(c, 1) and forgets the
       history.
+    Measured on the surrogates of ``test_esc.py`` (bare seeker; the same with steps capped at
+    10 % as the tuner's check [2]): the steadily falling cost 65 iterations 270 -> 19.2 (before
+    114, c = 1: 161); the bowl with its minimum at Table 3.1's final gains (J 501 -> 300) 311.8
+    after 65 iterations (before 313.9, c = 1: 370.8) and 300.0 after 300 and 1000.  Known
+    weakness: a bowl 5x as steep (J 1306 -> 300, the same minimum) overshoots, 787.8 after 65
+    iterations (c = 1: 371.8, before: 377.0), 303.5 after 300 (c = 1: 300.2, before: 339.6).
     c stays within [``c_min``, ``c_max``]; each change is reported (``last_change``).
     The rule is ours: the text has D_k = I and does not adapt it (Fig 3.4 is not in the text)."""
 
     def __init__(self, period: int = DEFAULT_WINDOW, reversal_lag: Optional[int] = None,
                  level: int = 7, grow: float = 2.0, c_max: float = 16.0,
                  c_min: float = 1.0 / 64.0, consistent: float = 0.9, keep: float = 0.8,
-                 fall: float = 0.5):
+                 fall: float = 0.5, span: Optional[int] = None, rate_keep: float = 0.9,
+                 rate_fall: float = 0.7):
         if int(period) != period or period < 2:
             raise ValueError(f'period must be an integer >= 2, got {period!r}')
         self.period = int(period)
@@ -446,18 +466,25 @@ class AdaptiveScale:
                                   hi_open=False)
         self.keep = _scalar(keep, 'keep', lo=0.0, lo_open=False)
         self.fall = _scalar(fall, 'fall', lo=0.0, lo_open=False)
+        span = min(5, self.period) if span is None else span
+        if int(span) != span or not 1 <= span <= self.period:
+            raise ValueError(f'span must be an integer in 1..period, got {span!r}')
+        self.span = int(span)
+        self.rate_keep = _scalar(rate_keep, 'rate_keep', lo=0.0, lo_open=False)
+        self.rate_fall = _scalar(rate_fall, 'rate_fall', lo=0.0, lo_open=False)
         if not 1.0 >= self.c_min:
             raise ValueError(f'c_min must be <= 1 (c starts at 1), got {self.c_min}')
         self.c = 1.0
         self.last_change = ''
         self._dirs: list = []
         self._slopes: list = []
+        self._rates: list = []
         self._since = 0            # updates since the last change of c
 
     def reset(self):
         """An estimator restart: c <- min(c, 1), the history forgotten."""
         self.c = min(self.c, 1.0)
-        self._dirs, self._slopes, self._since = [], [], 0
+        self._dirs, self._slopes, self._rates, self._since = [], [], [], 0
         self.last_change = 'reset'
 
     def cut(self):
@@ -471,29 +498,46 @@ class AdaptiveScale:
             self.last_change = why
         self._since = 0
 
-    def update(self, direction, slope: float) -> float:
+    def update(self, direction, slope: float, rate: float = float('nan')) -> float:
         """One update's evidence: ``direction`` the scaled descent direction (any length),
-        ``slope`` the log-slope s_k.  Returns c_k for this update."""
+        ``slope`` the log-slope s_k, ``rate`` the measured descent rate r_k (nan when not
+        known: then c does not grow, and the rate does not cut it).  Returns c_k for this
+        update."""
         d = np.asarray(direction, dtype=float).ravel()
         nrm = float(np.linalg.norm(d))
         self.last_change = ''
         if not (np.isfinite(nrm) and nrm > 0 and np.isfinite(slope)):
             return self.c
+        try:
+            rate = float(rate)
+        except (TypeError, ValueError):
+            rate = float('nan')
         self._dirs.append(d / nrm)
         self._slopes.append(float(slope))
-        del self._dirs[:-(self.period + 1)], self._slopes[:-(self.period + 1)]
+        self._rates.append(rate if np.isfinite(rate) else float('nan'))
+        keep = self.period + 1
+        del self._dirs[:-keep], self._slopes[:-keep], self._rates[:-keep]
         self._since += 1
         k = len(self._dirs) - 1
-        L, N = self.reversal_lag, self.period
+        L, N, M = self.reversal_lag, self.period, self.span
+        r_k = self._rates[k]
+        r_m = self._rates[k - M] if k >= M else float('nan')
+        rates = np.isfinite(r_k) and np.isfinite(r_m)
         if k >= L and self._dirs[k] @ self._dirs[k - L] < 0:
             self._set(self.c / self.grow, f'reversal (d_k . d_(k-{L}) < 0)')
+        elif self.c > 1.0 and rates and (r_k <= 0 or r_k < self.rate_fall * r_m):
+            self._set(max(self.c / self.grow, 1.0),
+                      f'measured descent rate {r_k:.3g} fell below {self.rate_fall:g} of '
+                      f'{M} updates ago ({r_m:.3g})')
         elif (self._since >= N and k >= N
               and self._slopes[k] < self.fall * self._slopes[k - N]):
             self._set(self.c / self.grow, f'log-slope fell below {self.fall:g} of N updates ago')
-        elif (self._since >= N and k >= N
-              and self._dirs[k] @ self._dirs[k - N] > self.consistent
-              and self._slopes[k] >= self.keep * self._slopes[k - N]):
-            self._set(self.c * self.grow, f'consistent over {N} updates')
+        elif (self._since >= M and k >= M and rates and r_k > 0 and r_m > 0
+              and self._dirs[k] @ self._dirs[k - M] > self.consistent
+              and r_k >= self.rate_keep * r_m
+              and (k < N or self._slopes[k] >= self.keep * self._slopes[k - N])):
+            self._set(self.c * self.grow, f'consistent over {M} updates (measured descent '
+                      f'rate {r_k:.3g}, {M} updates ago {r_m:.3g})')
         return self.c
 
 
@@ -601,6 +645,7 @@ class ExtremumSeeker:
         if scaling == 'adaptive':
             self.scale = adaptive if adaptive is not None else AdaptiveScale(window)
         self._costs: list = []               # measured costs since the last restart (level)
+        self._runs: list = []                # (cost, eps_n, ln centre) since the restart (rate)
         self.x = self.x1.copy()
         self.last_good = self.x1.copy()
         self.J1: Optional[float] = None      # J(x_1): the normalisation
@@ -642,6 +687,9 @@ class ExtremumSeeker:
             self.best, self.best_cost = gains.copy(), cost
         self._costs.append(cost)
         del self._costs[:-64]
+        self._runs.append((cost, self._eps(), np.log(self.x)))
+        if self.scale is not None:
+            del self._runs[:-(self.scale.level + self.scale.span)]
         g_rel = self.estimator.update(self._m, (cost - self._jref) / self.J1)
         if g_rel is not None:
             g_rel = g_rel.copy()                                  # d(J/J1) / d(x/x1)
@@ -653,6 +701,23 @@ class ExtremumSeeker:
         self._m += 1
         self.history.append(rec)
         return rec
+
+    def _descent_rate(self) -> float:
+        """r_k of :class:`AdaptiveScale`: the measured cost's log-decrease per unit of
+        ln-gain distance between the last ``level`` iterations and the ``level`` iterations
+        ``span`` before, the perturbation's first-order part removed with the current estimate
+        (J_n - J(x_1) g_rel . eps_n).  nan until level + span iterations since the restart."""
+        P, M = self.scale.level, self.scale.span
+        if len(self._runs) < P + M:
+            return float('nan')
+        runs = self._runs[-(P + M):]
+        cost = np.array([j - self.J1 * (self.gradient_relative @ e) for j, e, _ in runs])
+        lnx = np.array([lx for _, _, lx in runs])
+        now, before = cost[-P:].mean(), cost[:P].mean()
+        dist = float(np.linalg.norm(lnx[-P:].mean(axis=0) - lnx[:P].mean(axis=0)))
+        if not (now > 0 and before > 0 and dist > 0):
+            return float('nan')
+        return float(-(np.log(now) - np.log(before)) / dist)
 
     def _update(self, rec: IterationRecord):
         """Eq 3.2 in the scaled units u = x / unit: u <- u - alpha (grad_u Jt + grad_u Bt)."""
@@ -667,7 +732,7 @@ class ExtremumSeeker:
         if self.scale is not None:
             level = float(np.mean(self._costs[-self.scale.level:]))
             slope = float(np.linalg.norm(self.gradient * self.x1)) / max(level, 1e-300)
-            c = self.scale.update(d_rel, slope)
+            c = self.scale.update(d_rel, slope, self._descent_rate())
             rec.scale = c
         direction = c * d_rel * self.unit  # absolute: x_new = x - alpha * direction
         J_now = self._jref          # any constant: the rule compares predict(x_new) with predict(x)
@@ -709,6 +774,7 @@ class ExtremumSeeker:
         if self.scale is not None:
             self.scale.reset()
         self._costs = []
+        self._runs = []
         self._m = 0
         self._jref = None
         self.n += 1

@@ -165,12 +165,16 @@ def run_seeker(f, iterations, **kw):
 def test_adaptive_scale_follows_a_steadily_falling_cost_farther():
     fixed = run_seeker(falling, 65, scaling='amplitude')
     adapt = run_seeker(falling, 65)                              # the default
-    assert adapt.scaling == 'adaptive' and adapt.scale.c >= 4.0
-    assert falling(adapt.x) < 0.8 * falling(fixed.x)             # 114 vs 161 measured
+    assert adapt.scaling == 'adaptive' and adapt.scale.c == adapt.scale.c_max
+    # 19.2 vs 161 measured (the rule of one doubling per 20 updates on s_k: 114)
+    assert falling(adapt.x) < 0.2 * falling(fixed.x)
     long = run_seeker(falling, 300)
     assert falling(long.x) < 0.3 * falling(run_seeker(falling, 300, scaling='amplitude').x)
-    grew = [r for r in adapt.history if 'consistent over' in r.note]
-    assert grew and all(r.scale is not None for r in adapt.history[19:])
+    grew = [r for r in adapt.history if 'consistent over 5 updates' in r.note]
+    assert len(grew) >= 4 and all(r.scale is not None for r in adapt.history[19:])
+    # at most one doubling per span of 5 updates
+    ups = [r.n for r in grew]
+    assert min(np.diff(ups)) >= 5
 
 
 def test_adaptive_scale_still_converges_in_a_bowl():
@@ -183,28 +187,75 @@ def test_adaptive_scale_still_converges_in_a_bowl():
             assert bowl(adapt.x) - j_opt < tol * j_opt
             np.testing.assert_allclose(adapt.x, OPT_T31, rtol=0.02)
             assert adapt.scale.c < 1.0                          # shrunk near the minimum
+    # the same minimum, 5x as steep: the growth overshoots (787.8 after 65 iterations, c = 1:
+    # 371.8; known, AdaptiveScale) but the measured rate brings c back and the run converges
+    steep = run_seeker(lambda x: 300.0 * (1.0 + 10.0 * np.sum(((x - OPT_T31) / X1) ** 2)), 300)
+    assert 300.0 * (1.0 + 10.0 * np.sum(((steep.x - OPT_T31) / X1) ** 2)) < 1.02 * 300.0
+    assert steep.scale.c <= 1.0
+
+
+def test_measured_descent_rate():
+    """r_k of AdaptiveScale from the seeker's own iterations: on J ~ prod x^-p the ln-cost falls
+    by p . u per unit ln-gain distance along the path's direction u; past a bowl's minimum the
+    measured cost rises (r_k < 0) while the lagging gradient still points the old way."""
+    p = np.array([1.0, 1.6, 0.04])
+    s = run_seeker(falling, 40)
+    P, M = s.scale.level, s.scale.span
+    lnx = np.array([np.log(r.centre) for r in s.history[-(P + M):]])
+    u = lnx[-P:].mean(axis=0) - lnx[:P].mean(axis=0)
+    u /= np.linalg.norm(u)
+    assert abs(s._descent_rate() - p @ u) < 0.1 * (p @ u)
+    # a bowl crossed at a pinned large step (c = 8): the rate turns negative within 10 updates
+    # of the centre's cost starting to rise, while the lagging gradient (20-30 iterations)
+    # keeps the centre moving the old way for 10 more (measured: min at update 11, rate < 0 at
+    # 19, the cost rising until 36)
+    sc = esc.AdaptiveScale()
+    sc.c = sc.c_min = 8.0                              # pinned: every change clamps to 8
+    s = esc.ExtremumSeeker(X1, adaptive=sc)
+    rates, costs = [], []
+    for _ in range(60):
+        s.tell(bowl(s.next_parameters()))
+        if s.gradient is not None:
+            rates.append(s._descent_rate())
+            costs.append(bowl(s.x))
+    rise = int(np.argmin(costs))                       # the centre's cost rises after this
+    neg = next(k for k, r in enumerate(rates) if k > 2 and r < 0)
+    assert min(rates[2:rise]) > 0.5 and 0 < neg - rise <= 10
+    assert np.all(np.diff(costs[rise + 1:neg + 11]) > 0)
+    # nothing to measure before level + span iterations since a restart
+    s.tell_unstable()
+    assert np.isnan(s._descent_rate())
 
 
 def test_adaptive_scale_rule():
-    sc = esc.AdaptiveScale(period=4, reversal_lag=2)
     d = np.array([1.0, 0.5, 0.0])
-    for _ in range(4):
-        assert sc.update(d, 1.0) == 1.0                      # not a window yet
-    assert sc.update(d, 1.0) == 2.0 and 'consistent' in sc.last_change
-    for _ in range(3):
-        assert sc.update(d, 1.0) == 2.0                      # at most one doubling per window
-    assert sc.update(-d, 1.0) == 1.0 and 'reversal' in sc.last_change
+    sc = esc.AdaptiveScale(period=4, reversal_lag=2, span=2)
+    assert [sc.update(d, 1.0, 1.0) for _ in range(3)] == [1.0, 1.0, 2.0]   # k >= span
+    assert 'consistent over 2 updates' in sc.last_change
+    assert sc.update(d, 1.0, 1.0) == 2.0                  # at most one doubling per span
+    assert sc.update(d, 1.0, 1.0) == 4.0
+    assert sc.update(d, 1.0, 0.6) == 2.0 and 'measured descent rate' in sc.last_change
+    assert sc.update(d, 1.0, -0.1) == 1.0                 # the cost rose: halves again
+    assert sc.update(d, 1.0, -0.1) == 1.0                 # but not below 1 on the rate
+    assert sc.update(-d, 1.0, 1.0) == 0.5 and 'reversal' in sc.last_change
     sc.cut()
-    assert sc.c == 0.5
+    assert sc.c == 0.25
     sc.reset()
-    assert sc.c == 0.5 and sc.last_change == 'reset'
+    assert sc.c == 0.25 and sc.last_change == 'reset'
+    # without a measured rate (nan) c never grows, however consistent the direction
+    s0 = esc.AdaptiveScale(period=4, span=2)
+    assert all(s0.update(d, 1.0) == 1.0 for _ in range(12))
+    # a negative rate 'span' updates ago is no evidence of a steady descent
+    s1 = esc.AdaptiveScale(period=4, span=2)
+    assert [s1.update(d, 1.0, r) for r in (-5.0, -5.0, 1.0)] == [1.0, 1.0, 1.0]
+    # the gradient's log-slope of N updates ago still holds growth back and halves c
     s2 = esc.AdaptiveScale(period=4)
     for k in range(5):
-        s2.update(d, 1.0 if k < 4 else 0.4)                   # the log-slope fell to 0.4
+        s2.update(d, 1.0 if k < 4 else 0.4, 1.0)              # the log-slope fell to 0.4
     assert s2.c == 0.5 and 'log-slope' in s2.last_change
     s3 = esc.AdaptiveScale(period=2, c_max=4.0)
     for _ in range(20):
-        s3.update(d, 1.0)
+        s3.update(d, 1.0, 1.0)
     assert s3.c == 4.0
     for _ in range(20):
         s3.cut()
@@ -215,7 +266,9 @@ def test_adaptive_scale_rule():
 def test_adaptive_scale_bad_input_and_unstable_reset():
     for kw, word in ((dict(period=1), 'period'), (dict(reversal_lag=0), 'reversal_lag'),
                      (dict(grow=1.0), 'grow'), (dict(c_min=2.0), 'c_min'),
-                     (dict(level=0), 'level'), (dict(consistent=2.0), 'consistent')):
+                     (dict(level=0), 'level'), (dict(consistent=2.0), 'consistent'),
+                     (dict(span=21), 'span'), (dict(span=0), 'span'),
+                     (dict(rate_keep=-1.0), 'rate_keep'), (dict(rate_fall=np.nan), 'rate_fall')):
         with pytest.raises(ValueError, match=word):
             esc.AdaptiveScale(**kw)
     with pytest.raises(ValueError, match='scaling'):
