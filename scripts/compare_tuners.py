@@ -14,7 +14,8 @@ best point), best cost over the run, iterations until 90 % of the run's improvem
 reached, non-ok and refused iterations, the gains recommended, wall time.
 
 Usage: scripts/compare_tuners.py [--joint 1] [--iterations 65] [--methods esc tpe cmaes nm spsa]
-       [--esc-alpha0 0.5 5] [--esc-scaling adaptive amplitude] [--box 2] [--domain N]
+       [--esc-alpha0 0.5 5] [--esc-scaling adaptive amplitude] [--esc-margin] [--box 2]
+       [--domain N]
 """
 import argparse
 import math
@@ -43,6 +44,9 @@ def main():
                     choices=['adaptive', 'amplitude', 'relative'],
                     help='D_k of eq 3.2 for the ESC run(s) (the tuner\'s scaling parameter; '
                     'one ESC run per value and alpha_0; default adaptive)')
+    ap.add_argument('--esc-margin', action='store_true',
+                    help='the tuner\'s perturbation_margin: ESC steps keep the perturbation '
+                    'box inside the barrier domain (default off, as the tuner)')
     ap.add_argument('--domain', type=int, default=None,
                     help='ROS domain of the stack (default: a random one; scripts/reproduce '
                     'gives each job its own)')
@@ -70,16 +74,24 @@ def main():
         for m, alpha0, scaling in runs:
             t0 = time.perf_counter()
             if m == 'esc':
-                g.tuner.set_parameters([Parameter('scaling', value=scaling)])
+                g.tuner.set_parameters([Parameter('scaling', value=scaling),
+                                        Parameter('perturbation_margin', value=a.esc_margin)])
                 goal = Tune.Goal(joints=[name], task=f'arc:{name}', iterations=a.iterations,
                                  apply_final=False, alpha_0=float(alpha0))
                 goal.initial_gains = [JointGains(name=name, kp=x1[0], kv=x1[1], ki=x1[2])]
                 r, wall = g.tune(goal, progress('esc'))
+                hist = getattr(g.tuner.last_summary, 'history', None) or []
+                cks = [(h.index, h.scale) for h in hist if not math.isnan(h.scale)]
+                changes = [f'{it}: {c:g}' for k, (it, c) in enumerate(cks)
+                           if k == 0 or c != cks[k - 1][1]]
+                sys.stderr.write(f'\nESC c_k of D_k (iteration: value, at each change): '
+                                 f'{", ".join(changes) or "none"}\n')
                 perf = np.array(r.performance_cost)
                 fin = r.final_gains[0]
                 rec = [fin.kp, fin.kv, fin.ki]
                 label = (f'ESC (tuner node, D_k {scaling})'
-                         + ('' if alpha0 == 0.5 else f', alpha_0 {alpha0:g}'))
+                         + ('' if alpha0 == 0.5 else f', alpha_0 {alpha0:g}')
+                         + (', perturbation margin' if a.esc_margin else ''))
                 s = {'method': label, 'final': float(perf[-1]),
                      'first': float(perf[0]), 'best': float(np.nanmin(perf)),
                      'to_90': iterations_to_fraction(perf), 'non_ok': r.non_ok_iterations,

@@ -12,6 +12,7 @@ descent direction of eq 3.2 from :class:`flexbot_tuning.esc.ExtremumSeeker`)::
     |       (eq 2.7 under eq 2.12) left of -sigma_0 ? --------------- no --+
     |   [4] the servo's sampled check (dt = 0.5 ms, backward-         |
     |       difference velocity, no extra delay) passes ? ---------- no --+
+    |       ([3] and [4] also at the corners x(n) +- margin, if set)     |
     |   [5] (require_decrease) predicted combined objective           |
     |       J_lin(x(n)) + B(x(n)) <= J + B at x_k ? ----------------- no --+
     |   all yes: ACCEPT x(n), alpha_k = alpha_0 alpha_r^n              |
@@ -28,13 +29,20 @@ the barrier or the step cap [2] made it shorten a step.
 
 [1] keeps the cascade's structure (eq 2.12 with positive gains); [2] keeps eq 3.9's "small
 stepsize" assumption measurable (off by default); [3] is the barrier's domain (sec 3.4: the
-poles must never cross -sigma_0); [4] is the servo's own refusal rule (a step it would refuse is
+poles must never cross -sigma_0); with ``margin`` (the tuner: the perturbation amplitudes
+a_i x_1,i of eq 3.4) [3] and [4] hold at the 2^3 corners of the box x(n) +- margin too (the same
+sign pattern for every joint's (Kp, Kv, Ki): the joints' checks are independent, so the 8
+patterns cover every joint's 8 corners), since the iterations after the step run x(n) + eps_n
+and one outside the domain is not run (the tuner refuses it and restarts the estimator; seen on
+J1 with the faster D_k of flexbot_tuning.esc.AdaptiveScale: the slow pole ~ -Ki/Kv reached
+-sigma_0 at the perturbation's corner while the centre was inside); [4] is the servo's own refusal rule (a step it would refuse is
 never proposed); [5] uses what can be computed before the experiment: the measured cost's
 first-order model plus the barrier evaluated exactly (sec 3.5).  The cheap checks come first.
 No rclpy here.
 """
 from __future__ import annotations
 
+import itertools
 from typing import Callable, Optional
 
 import numpy as np
@@ -62,10 +70,12 @@ class StepSizeRule:
 
     ``barrier``: a :class:`~flexbot_tuning.barrier.Barrier` (models, sigma_0, sampled dt);
     ``n_max``: the largest reduction exponent tried; ``require_decrease``: check [5] (needs
-    ``predict``); ``max_relative_step``: check [2] (None: off)."""
+    ``predict``); ``max_relative_step``: check [2] (None: off); ``margin``: absolute half-widths
+    (one per gain, or a scalar) of the box whose corners must pass [3] and [4] too (None: the
+    candidate only)."""
 
     def __init__(self, barrier: Barrier, n_max: int = 12, require_decrease: bool = False,
-                 max_relative_step: Optional[float] = None):
+                 max_relative_step: Optional[float] = None, margin=None):
         if not (isinstance(barrier, Barrier) or all(
                 callable(getattr(barrier, m, None)) for m in ('continuous_ok', 'sampled_ok',
                                                                'value'))):
@@ -81,6 +91,22 @@ class StepSizeRule:
         self.n_max = int(n_max)
         self.require_decrease = bool(require_decrease)
         self.max_relative_step = max_relative_step
+        self.margin = None
+        if margin is not None:
+            m = np.array(margin, dtype=float).ravel()
+            if m.size == 0 or not np.all(np.isfinite(m)) or np.any(m < 0) or (
+                    m.size != 1 and m.size % 3):
+                raise ValueError(f'margin must be finite and >= 0, a scalar or 3 per joint, '
+                                 f'got {margin!r}')
+            self.margin = m
+
+    def _corners(self, x_new):
+        """x_new + the margin box's 8 sign patterns (Kp, Kv, Ki the same for every joint)."""
+        m = np.broadcast_to(self.margin, x_new.shape) if self.margin.size == 1 else self.margin
+        if m.shape != x_new.shape:
+            raise ValueError(f'margin has {m.size} entries, the gains {x_new.size}')
+        for signs in itertools.product((-1.0, 1.0), repeat=3):
+            yield x_new + np.tile(signs, x_new.size // 3) * m
 
     def check(self, x_k, x_new, predict: Optional[Callable] = None,
               current: Optional[float] = None) -> tuple[bool, str]:
@@ -97,6 +123,15 @@ class StepSizeRule:
         ok, why = self.barrier.sampled_ok(x_new)
         if not ok:
             return False, f'[4] {why}'
+        if self.margin is not None:
+            for corner in self._corners(x_new):
+                ok, why = self.barrier.continuous_ok(corner)
+                if not ok:
+                    return False, f'[3] at a perturbation corner: {why}'
+            for corner in self._corners(x_new):
+                ok, why = self.barrier.sampled_ok(corner)
+                if not ok:
+                    return False, f'[4] at a perturbation corner: {why}'
         if self.require_decrease and predict is not None:
             new = float(predict(x_new))
             if not new <= current:

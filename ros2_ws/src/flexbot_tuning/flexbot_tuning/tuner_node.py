@@ -227,6 +227,10 @@ class TunerNode(Node):
                                         'that grows while the descent is consistent, '
                                         'flexbot_tuning.esc.AdaptiveScale), amplitude or '
                                         'relative'))
+        dp('perturbation_margin', False, _desc('ESC steps keep the perturbation box (centre '
+                                               '+- a x_1) inside the barrier domain and the '
+                                               'sampled check (pid mode; '
+                                               'flexbot_tuning.stepsize.StepSizeRule margin)'))
         dp('inner_bandwidth', 50.0, _desc('default velocity-loop bandwidth of '
                                           'tuning/initial_gains [rad/s]', 0.1, 1e4))
         dp('outer_bandwidth', 10.0, _desc('default position-loop bandwidth of '
@@ -306,7 +310,9 @@ class TunerNode(Node):
                             max_relative_step=float(
                                 self.get_parameter('max_relative_step').value) or None,
                             outlier_ratio=float(self.get_parameter('outlier_ratio').value),
-                            scaling=str(self.get_parameter('scaling').value))
+                            scaling=str(self.get_parameter('scaling').value),
+                            perturbation_margin=bool(
+                                self.get_parameter('perturbation_margin').value))
             run.start()
         except (TuneError, ServoError, ValueError) as exc:
             result.success, result.message = False, f'goal refused, nothing changed: {exc}'

@@ -30,6 +30,11 @@ A run of ``iterations`` task iterations (the budget counts every iteration, run 
    the gradient for a whole window (seen on the sim: a 1500x spike moved Kv by -60 % in one
    update).  And no update moves a gain by more than ``max_relative_step`` (10 %, the
    perturbation amplitude: eq 3.9's small-step assumption; check [2] of the step-size tree).
+   With ``perturbation_margin`` (off by default; pid mode only) the step also keeps the box
+   centre +- a_i x_1,i (the perturbation) inside the barrier's domain and the sampled check
+   (``margin`` of the step-size tree), so the perturbed iterations after it are not refused;
+   measured on J1 (README) it also stops the descent where the slow pole ~ -Ki/Kv reaches
+   -sigma_0 at the box's corner, which is why it is not the default.
 4. Iteration N runs the final centre x_N unperturbed: the final gains are measured, never
    guessed.  :meth:`EscTuning.finish` then leaves on the servo the final gains (apply_final,
    when that iteration was ok), else the best gains that ran ok (cancel, stop, a failed final
@@ -362,8 +367,10 @@ class EscTuning:
     def __init__(self, config: TuneConfig, servo: ServoPort, models, dt: float = 5e-4,
                  barrier_points: int = 600, n_max: int = 12,
                  max_relative_step: Optional[float] = 0.1, outlier_ratio: float = 5.0,
-                 clock: Callable[[], float] = time.perf_counter, scaling: str = 'adaptive'):
+                 clock: Callable[[], float] = time.perf_counter, scaling: str = 'adaptive',
+                 perturbation_margin: bool = False):
         self.cfg = config
+        self.perturbation_margin = bool(perturbation_margin)   # module docstring, item 3
         self.servo = servo
         self.models = list(models)
         if len(self.models) != len(config.joints):
@@ -595,8 +602,13 @@ class EscTuning:
 
     def _make_seeker(self):
         cfg = self.cfg
+        # perturbation_margin, pid only: the step keeps the perturbation's box inside the
+        # barrier's domain (stepsize module docstring); dob: not (eq 4.7's margin per corner
+        # would cost 16 more H-inf evaluations per candidate)
+        margin = (self.x1 * cfg.amplitudes if self.perturbation_margin and cfg.mode == 'pid'
+                  else None)
         rule = StepSizeRule(self.barrier, n_max=self.n_max,
-                            max_relative_step=self.max_relative_step)
+                            max_relative_step=self.max_relative_step, margin=margin)
         self.seeker = ExtremumSeeker(self.x1, amplitudes=cfg.amplitudes,
                                      frequencies=cfg.frequencies, b=cfg.b, window=cfg.window,
                                      alpha0=cfg.alpha0, alpha_r=cfg.alpha_r,

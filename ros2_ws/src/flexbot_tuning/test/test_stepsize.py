@@ -66,3 +66,32 @@ def test_decrease_check_and_max_step(models):
     assert not dec.accepted and 'refused' in dec.reason
     dec = rule(x, d, 0.5, 0.5, predict=lambda xn: float(np.sum(xn / x)))
     assert dec.accepted and np.max(np.abs(dec.x / x - 1)) <= 0.05
+
+
+def test_margin_keeps_the_perturbation_box_inside():
+    """J1 (nominal model, home) with sigma_0 from Table 3.1's gains: Kv doubled and Ki not puts
+    the slow pole (~ -Ki/Kv) just inside -sigma_0 at the centre but outside at the perturbation's
+    corner (Kv + 10 %, Ki - 10 % of x_1); seen on the sim with the faster adaptive D_k."""
+    from flexbot_tuning.barrier import choose_barrier_parameters
+    p = load_robot_params()
+    tm = two_mass_parameters(p, 'joint_1', p.posture('home'))
+    x1 = TABLE_3_1[0].astype(float)
+    s0, gam = choose_barrier_parameters(tm, x1, 270.665)
+    bar = Barrier([tm], s0, gam)
+    x = np.array([15.0, 0.40, 0.11])
+    target = np.array([16.7, 0.5028, 0.1146])           # the sim run's final centre
+    assert closed_loop_poles(tm, target).real.max() < -s0
+    corner = target + np.array([0.0, 1.0, -1.0]) * 0.1 * x1
+    assert closed_loop_poles(tm, corner).real.max() > -s0
+    d = (x - target) / 0.5                               # alpha_0 0.5 lands on target
+    plain = S.StepSizeRule(bar)(x, d, 0.5, 0.5)
+    assert plain.accepted and plain.n == 0               # the centre alone passes
+    boxed = S.StepSizeRule(bar, margin=0.1 * x1)
+    dec = boxed(x, d, 0.5, 0.5)
+    assert dec.accepted and dec.n > 0 and '[3]' in dec.cuts
+    for c in boxed._corners(dec.x):
+        assert closed_loop_poles(tm, c).real.max() < -s0
+    with pytest.raises(ValueError, match='margin'):
+        S.StepSizeRule(bar, margin=[0.1, 0.2])
+    with pytest.raises(ValueError, match='margin'):
+        S.StepSizeRule(bar, margin=-1.0)

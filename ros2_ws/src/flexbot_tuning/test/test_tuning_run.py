@@ -254,3 +254,15 @@ def test_the_scaling_reaches_the_seeker_and_is_reported():
     with pytest.raises(T.TuneError, match='scaling'):
         T.EscTuning(cfg(), servo, [TM1], scaling='newton')
     assert servo.log == []                                       # nothing sent
+
+
+def test_perturbation_margin_reaches_the_step_rule():
+    run = T.EscTuning(cfg(iterations=30), FakeServo(), [TM1])
+    run.start()
+    run.step()
+    assert run.seeker.step_rule.margin is None                   # the default: off
+    boxed = T.EscTuning(cfg(iterations=30), FakeServo(), [TM1], perturbation_margin=True)
+    boxed.start()
+    boxed.step()
+    np.testing.assert_allclose(boxed.seeker.step_rule.margin,
+                               boxed.x1 * boxed.cfg.amplitudes)
