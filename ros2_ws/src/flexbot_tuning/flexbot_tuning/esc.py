@@ -687,8 +687,8 @@ class ExtremumSeeker:
             self.best, self.best_cost = gains.copy(), cost
         self._costs.append(cost)
         del self._costs[:-64]
-        self._runs.append((cost, self._eps(), np.log(self.x)))
-        if self.scale is not None:
+        if self.scale is not None:                           # the rate of AdaptiveScale
+            self._runs.append((cost, self._eps(), np.log(self.x)))
             del self._runs[:-(self.scale.level + self.scale.span)]
         g_rel = self.estimator.update(self._m, (cost - self._jref) / self.J1)
         if g_rel is not None:
