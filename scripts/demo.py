@@ -281,8 +281,9 @@ def step_tune(g, cfg, figs, report_dir):
     if not r.success:
         raise RuntimeError(f'tuning failed: {r.message}')
     perf = np.asarray(r.performance_cost, float)
+    last = perf[np.isfinite(perf)][-1]
     fin = r.final_gains[0]
-    bar.done(f'performance cost {perf[0]:.4g} -> {perf[-1]:.4g} ({_pct(perf[-1], perf[0]):+.0f} '
+    bar.done(f'performance cost {perf[0]:.4g} -> {last:.4g} ({_pct(last, perf[0]):+.0f} '
              f'%), Kp {fin.kp:.4g} Kv {fin.kv:.4g} Ki {fin.ki:.4g}, '
              f'{r.non_ok_iterations} not ok')
 
@@ -294,9 +295,10 @@ def step_tune(g, cfg, figs, report_dir):
                 direction(kv0, kvf, kv0, fin.kv)),
             Row('Ki', f'{ki0:g} -> {kif:g}', f'{ki0:g} -> {fin.ki:.4g}',
                 direction(ki0, kif, ki0, fin.ki)),
+            # a refused (never run) iteration's cost is NaN: last and best of those that ran
             Row('performance cost, first -> last (best)', 'falls (Fig 3.9)',
-                f'{perf[0]:.4g} -> {perf[-1]:.4g} ({_pct(perf[-1], perf[0]):+.0f} %; best '
-                f'{np.min(perf):.4g})', 'falls' if perf[-1] < perf[0] else 'does NOT fall'),
+                f'{perf[0]:.4g} -> {last:.4g} ({_pct(last, perf[0]):+.0f} %; best '
+                f'{np.nanmin(perf):.4g})', 'falls' if last < perf[0] else 'does NOT fall'),
             Row('iterations not ok / refused steps', '0 (barrier)',
                 f'{r.non_ok_iterations} / {r.refused_steps}',
                 'none unstable' if r.non_ok_iterations == 0 else 'some iterations not ok')]
@@ -372,10 +374,15 @@ def step_shape(g, cfg, figs, report_dir):
             rows.append(Row('k_1 [N m/rad] by step + ILC + log decrement', 'identified (sec 5.4)',
                             f'{k:.4g} (truth {kt:.4g}: {_pct(k, kt):+.0f} %)',
                             'within 5 %' if abs(_pct(k, kt)) <= 5 else 'off by more than 5 %'))
-            rows.append(Row('d_1 [N m s/rad]', 'identified (sec 5.4)',
-                            f'{d:.4g} (truth {dt:.4g}: {_pct(d, dt):+.0f} %)',
+            # the shaper's step fit (step_id 'fit') keeps the friction's share of the decay in
+            # d_1, an effective damping for its single-mass model; the identifier's 'ode' step
+            # separates it (README, Table 2.1 rows)
+            rows.append(Row('d_1 [N m s/rad], effective (the shaper\'s model)',
+                            'identified (sec 5.4)',
+                            f'{d:.4g} (truth d_1 {dt:.4g}: {_pct(d, dt):+.0f} %)',
                             'within 25 %' if abs(_pct(d, dt)) <= 25 else
-                            'off by more than 25 %'))
+                            'off by more than 25 %: friction in the decay (the identifier\'s '
+                            'ode step separates it)'))
         rows.append(Row(f'{method}: load-side error 2-norm change',
                         '-35 % (sim, home), -40 % (real J1 step)' if method == 'modification'
                         else 'baseline (not in the paper)',
