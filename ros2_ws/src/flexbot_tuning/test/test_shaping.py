@@ -294,6 +294,24 @@ def test_above_cut_passes_the_band_and_removes_an_offset():
         above_cut(np.full((10, 2), np.nan), DT)
 
 
+def _specific_force(ql):
+    """The tool IMU's noise-free specific force [m/s^2, tool frame] of the load motion ``ql``
+    (T x 6) on the nominal model: the frame's classical acceleration minus gravity."""
+    import pinocchio as pin
+    dql = np.gradient(ql, DT, axis=0, edge_order=2)
+    ddql = np.gradient(dql, DT, axis=0, edge_order=2)
+    data = MODEL.createData()
+    fid = MODEL.getFrameId('tool0')
+    g = np.array(MODEL.gravity.linear)
+    imu = np.empty((len(ql), 3))
+    for k in range(len(ql)):
+        pin.forwardKinematics(MODEL, data, ql[k], dql[k], ddql[k])
+        pin.updateFramePlacement(MODEL, data, fid)
+        imu[k] = (pin.getFrameClassicalAcceleration(MODEL, data, fid, pin.LOCAL).linear
+                  - data.oMf[fid].rotation.T @ g)
+    return imu
+
+
 def test_the_imu_reads_j2_j3_on_the_square_with_the_wrist_lagging_its_reference():
     # the square (J1-J6 all move): every motor trails its reference (a first-order lag; J5's
     # 60 ms lag gives its motor error above 0.5 Hz ~2.5x J3's, as the sim's J5 at Table 3.1's
@@ -303,7 +321,6 @@ def test_the_imu_reads_j2_j3_on_the_square_with_the_wrist_lagging_its_reference(
     # above the cut-off.  Taking the wrist on its reference instead reads J5's acceleration as
     # J2 / J3 error (+65 / +28 % on this motion); counting the motor error twice in the
     # posture turns the specific force (with its 9.81 m/s^2 of gravity) by that error.
-    import pinocchio as pin
     from scipy.signal import cont2discrete
     from flexbot_control.tasks import DEFAULT_SQUARE_START, square_task
     from flexbot_tuning.shaping import above_cut, imu_load_error
@@ -329,17 +346,7 @@ def test_the_imu_reads_j2_j3_on_the_square_with_the_wrist_lagging_its_reference(
         defl[:, j] = mode(np.gradient(np.gradient(qm[:, j], DT), DT), f, zeta)
     sag = np.array([0.0, 0.0, 3.4e-3, 0.0, 0.0, 0.0])
     ql = qm - defl - sag
-    dql = np.gradient(ql, DT, axis=0, edge_order=2)
-    ddql = np.gradient(dql, DT, axis=0, edge_order=2)
-    data = MODEL.createData()
-    fid = MODEL.getFrameId('tool0')
-    g = np.array(MODEL.gravity.linear)
-    imu = np.empty((n, 3))
-    for k in range(n):
-        pin.forwardKinematics(MODEL, data, ql[k], dql[k], ddql[k])
-        pin.updateFramePlacement(MODEL, data, fid)
-        a = pin.getFrameClassicalAcceleration(MODEL, data, fid, pin.LOCAL).linear
-        imu[k] = a - data.oMf[fid].rotation.T @ g
+    imu = _specific_force(ql)
     truth = above_cut(qd - ql, DT)[:, :3]
     wrist = above_cut(qd - qm, DT)[:, 3:]
     assert np.linalg.norm(wrist[:, 1]) > 2 * np.linalg.norm(truth[:, 2])  # J5 lags most
@@ -389,17 +396,7 @@ def test_a_j2_step_read_by_the_procedure_keeps_j3s_coupled_ringing_off_j2():
     ql = qm - load_torques(MODEL, qd, dqd, ddqd) / k
     ql[:, 1] -= mode(acc, 14.0, 0.05)
     ql[:, 2] += 2.5 * mode(acc, 9.5, 0.05)
-    dql = np.gradient(ql, DT, axis=0, edge_order=2)
-    ddql = np.gradient(dql, DT, axis=0, edge_order=2)
-    data = MODEL.createData()
-    fid = MODEL.getFrameId('tool0')
-    g = np.array(MODEL.gravity.linear)
-    imu = np.empty((n, 3))
-    for i in range(n):
-        pin.forwardKinematics(MODEL, data, ql[i], dql[i], ddql[i])
-        pin.updateFramePlacement(MODEL, data, fid)
-        imu[i] = (pin.getFrameClassicalAcceleration(MODEL, data, fid, pin.LOCAL).linear
-                  - data.oMf[fid].rotation.T @ g)
+    imu = _specific_force(ql)
     truth = np.linalg.norm(above_cut(qd - ql, DT), axis=0)
     assert truth[2] > 2 * truth[1]                 # J3's coupled ringing is the larger
     run = Run('ok', '', DT, qd * N, qm * N, qd, ql, imu=imu)
