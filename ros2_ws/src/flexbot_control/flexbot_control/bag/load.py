@@ -100,7 +100,8 @@ class BagReader:
         deser = self.typestore.deserialize_cdr
         try:
             for schema, channel, message in self._reader.iter_messages(
-                    topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True):
+                    topics=topics, starting_at=start_ns, ending_before=end_ns,
+                    log_time_order=True):
                 if schema is None or channel.topic not in self.topics:
                     continue
                 yield channel.topic, message.log_time, deser(message.data, schema.name)
