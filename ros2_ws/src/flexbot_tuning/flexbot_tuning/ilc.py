@@ -36,33 +36,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import butter, filtfilt, freqz, lfilter
 
+from .checks import positive, signal
+
 __all__ = ['QFilter', 'LearningOperator', 'InverseLearning', 'ConvergenceNumber', 'MeasuredFRF',
            'convergence_number', 'nominal_plant', 'ILC', 'IlcStep']
-
-
-def _signal(name, x, n=None) -> np.ndarray:
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a numeric array') from exc
-    if arr.ndim != 1 or arr.size < 2:
-        raise ValueError(f'{name} must be 1-D with at least 2 samples, got shape {arr.shape}')
-    if n is not None and arr.size != n:
-        raise ValueError(f'{name} has {arr.size} samples, expected {n}')
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f'{name} has a non-finite value at sample '
-                         f'{int(np.flatnonzero(~np.isfinite(arr))[0])}')
-    return arr
-
-
-def _positive(name, v) -> float:
-    try:
-        v = float(v)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a number, got {v!r}') from exc
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f'{name} must be finite and > 0, got {v!r}')
-    return v
 
 
 @dataclass(frozen=True)
@@ -74,8 +51,8 @@ class QFilter:
     order: int = 2
 
     def __post_init__(self):
-        dt = _positive('dt', self.dt)
-        fc = _positive('Q cutoff_hz', self.cutoff_hz)
+        dt = positive('dt', self.dt)
+        fc = positive('Q cutoff_hz', self.cutoff_hz)
         if fc >= 0.5 / dt:
             raise ValueError(f'Q cutoff_hz {fc} must be below the Nyquist frequency '
                              f'{0.5 / dt} Hz')
@@ -146,12 +123,12 @@ class InverseLearning:
     the cascade's integrator makes P(1) = 0: those components are left to the feedback)."""
 
     def __init__(self, plant, dt, gain=1.0, regularization=1e-3):
-        self.dt = _positive('dt', dt)
+        self.dt = positive('dt', dt)
         g = float(gain)
         if not np.isfinite(g) or not 0 < g < 2:
             raise ValueError(f'inverse learning gain must be in (0, 2), got {gain!r}')
         self.gain = g
-        self.regularization = _positive('regularization', regularization)
+        self.regularization = positive('regularization', regularization)
         self.plant = plant
         w = np.linspace(0.0, np.pi, 4097)
         P = _plant_frf(plant, w, self.dt)
@@ -230,7 +207,7 @@ def convergence_number(plant, q: QFilter, learning: LearningOperator, dt=None,
     """rho = sup_w |Q(1 - L P)| on a grid of ``n_freq`` frequencies up to Nyquist (module
     docstring).  ``plant``: the discrete closed loop from added torque to motor position (a
     python-control system, (b, a), or a :class:`MeasuredFRF`, then only over its band)."""
-    dt = q.dt if dt is None else _positive('dt', dt)
+    dt = q.dt if dt is None else positive('dt', dt)
     if not np.isclose(dt, q.dt):
         raise ValueError(f'Q filter dt {q.dt} differs from dt {dt}')
     if int(n_freq) != n_freq or n_freq < 16:
@@ -254,7 +231,7 @@ def nominal_plant(tm, Kp, Kv, Ki, dt):
     import control
     # imported here so the learning law itself does not need the description package
     from flexbot_description.linearize import discrete_pid_tf, two_mass_tf
-    dt = _positive('dt', dt)
+    dt = positive('dt', dt)
     g = control.c2d(control.ss(two_mass_tf(tm, 'theta_m/u')), dt, 'zoh')
     c = control.ss(discrete_pid_tf(Kp, Kv, Ki, dt))
     return control.feedback(g, c, sign=-1)
@@ -302,7 +279,7 @@ class ILC:
             if self.n is None or int(self.n) != self.n or self.n < 2:
                 raise ValueError('give u0 or the number of samples n >= 2')
             self.u0 = np.zeros(int(self.n))
-        self.u0 = _signal('u0', self.u0).copy()
+        self.u0 = signal('u0', self.u0).copy()
         self.n = self.u0.size
         if int(self.growth_iterations) != self.growth_iterations or self.growth_iterations < 1:
             raise ValueError(f'growth_iterations must be an integer >= 1, got '
@@ -335,7 +312,7 @@ class ILC:
         """Take the motor error ``e`` [rad] of the iteration run with :attr:`u`; learn the next."""
         if self.status == 'diverged':
             raise RuntimeError(f'ILC stopped: {self.message}')
-        e = _signal('motor error e', e, self.n)
+        e = signal('motor error e', e, self.n)
         j = self.iteration
         norm = float(np.linalg.norm(e))
         self.error_norms.append(norm)

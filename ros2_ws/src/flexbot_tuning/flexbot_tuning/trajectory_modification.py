@@ -64,48 +64,12 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
+from .checks import finite, positive, signal
+
 __all__ = ['SingleMass', 'TrajectoryModification', 'LimitReport', 'discrete_model',
            'load_response', 'motor_for_load', 'modify_reference', 'direct_reference',
            'deflection_reference', 'step_response_closed_form', 'derivatives',
            'check_reference_limits']
-
-
-def _positive(name, v) -> float:
-    try:
-        v = float(v)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a number, got {v!r}') from exc
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f'{name} must be finite and > 0, got {v!r}')
-    return v
-
-
-def _finite(name, v) -> float:
-    try:
-        v = float(v)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a number, got {v!r}') from exc
-    if not np.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return v
-
-
-def _signal(name, x, n=None) -> np.ndarray:
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a numeric array') from exc
-    if arr.ndim != 1:
-        raise ValueError(f'{name} must be 1-D (one joint, samples over time), got shape '
-                         f'{arr.shape}')
-    if arr.size < 2:
-        raise ValueError(f'{name} needs at least 2 samples, got {arr.size}')
-    if n is not None and arr.size != n:
-        raise ValueError(f'{name} has {arr.size} samples, expected {n} (same as the reference)')
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f'{name} has a non-finite value at sample '
-                         f'{int(np.flatnonzero(~np.isfinite(arr))[0])}')
-    return arr
 
 
 @dataclass(frozen=True)
@@ -119,7 +83,7 @@ class SingleMass:
 
     def __post_init__(self):
         for name in ('Jl', 'kj', 'dj', 'N'):
-            object.__setattr__(self, name, _positive(f'single-mass parameter {name}',
+            object.__setattr__(self, name, positive(f'single-mass parameter {name}',
                                                      getattr(self, name)))
 
     @classmethod
@@ -137,8 +101,8 @@ class SingleMass:
         2 pi / r, so omega_n = omega_d r / (2 pi) and k_j = J_l omega_n^2 = omega_d^2 J_l r^2 /
         (2 pi)^2, which is used here.  Eq 5.6, d_j = 2 delta sqrt(k_j J_l) / r, is 2 zeta
         sqrt(k_j J_l) and holds as printed."""
-        wd, dl = _positive('omega_d', omega_d), _positive('delta', delta)
-        Jl = _positive('Jl', Jl)
+        wd, dl = positive('omega_d', omega_d), positive('delta', delta)
+        Jl = positive('Jl', Jl)
         r = np.hypot(2 * np.pi, dl)
         kj = wd ** 2 * Jl * (r / (2 * np.pi)) ** 2              # eq 5.5, corrected
         dj = 2 * dl * np.sqrt(kj * Jl) / r                     # eq 5.6
@@ -166,7 +130,7 @@ class SingleMass:
 
 
 def _dt(dt) -> float:
-    return _positive('dt', dt)
+    return positive('dt', dt)
 
 
 HOLDS = ('zoh', 'foh')
@@ -237,8 +201,8 @@ def load_response(m: SingleMass, theta_m, dt, rest=None, hold: str = 'zoh') -> n
     """theta_l,est of eq 5.8 for the motor motion ``theta_m`` (samples every dt, held between
     samples, or linear between them with ``hold='foh'``).  Before the first sample the motor
     stood at ``rest`` (default theta_m[0]) and the load at rest / N."""
-    x = _signal('theta_m', theta_m)
-    x0 = x[0] if rest is None else _finite('rest', rest)
+    x = signal('theta_m', theta_m)
+    x0 = x[0] if rest is None else finite('rest', rest)
     b, a = discrete_model(m, dt, hold)
     return lfilter(b, a, x - x0) + x0 / m.N
 
@@ -253,7 +217,7 @@ def motor_for_load(m: SingleMass, theta_l, dt) -> np.ndarray:
     holds the one before it (the motor stops where it is).
     ``theta_l[0]`` is the equilibrium the model starts from.  The inverse's only pole is the ZOH
     image of the zero -k_j/d_j, exp(-k_j dt/d_j) in (0, 1): always stable."""
-    y = _signal('theta_l', theta_l)
+    y = signal('theta_l', theta_l)
     b, a = discrete_model(m, dt)
     nz = np.flatnonzero(b)
     lead, bs = int(nz[0]), b[nz[0]:nz[-1] + 1]
@@ -284,9 +248,9 @@ def derivatives(x, dt, dx=None):
     """(velocity, acceleration) of a sampled signal: second-order central differences
     (``numpy.gradient``, one-sided second order at the ends), error O(dt^2 x''').  With the
     exact velocity ``dx`` given, the acceleration is its difference instead."""
-    x = _signal('x', x)
+    x = signal('x', x)
     dt = _dt(dt)
-    v = np.gradient(x, dt, edge_order=2) if dx is None else _signal('dx', dx, x.size)
+    v = np.gradient(x, dt, edge_order=2) if dx is None else signal('dx', dx, x.size)
     return v, np.gradient(v, dt, edge_order=2)
 
 
@@ -335,12 +299,12 @@ def modify_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
     delta theta_d,m exact in their main part; the correction's are central differences.
     ``load_torque``: tau_ext [N m] per sample, the load torque of the rest of the robot beyond
     J_l q'' (module docstring); its :func:`deflection_reference` is added to theta*."""
-    q = _signal('q_desired', q_desired)
+    q = signal('q_desired', q_desired)
     dt = _dt(dt)
     if dq is not None:
-        dq = _signal('dq', dq, q.size)
+        dq = signal('dq', dq, q.size)
     if ddq is not None:
-        ddq = _signal('ddq', ddq, q.size)
+        ddq = signal('ddq', ddq, q.size)
     theta_dm = m.N * q                                        # eq 5.7
     theta_l_est = load_response(m, theta_dm, dt)              # eq 5.8
     delta_l = q - theta_l_est                                 # eq 5.9
@@ -348,7 +312,7 @@ def modify_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
     star = theta_dm + delta_m                                 # eq 5.10
     defl = np.zeros_like(star)
     if load_torque is not None:
-        defl = deflection_reference(m, _signal('load_torque', load_torque, q.size), dt)
+        defl = deflection_reference(m, signal('load_torque', load_torque, q.size), dt)
         star = star + defl
     dd_v, dd_a = derivatives(delta_m + defl, dt)
     if dq is not None:
@@ -366,7 +330,7 @@ def deflection_reference(m: SingleMass, load_torque, dt) -> np.ndarray:
     docstring) while the load stays on its reference; N tau_ext / k_j in steady state.  Exact
     for a torque linear between samples (FOH), starting in equilibrium with the first
     sample's torque."""
-    tau = _signal('load_torque', load_torque)
+    tau = signal('load_torque', load_torque)
     b, a = _inverse_ode(m, _dt(dt))
     out, _ = lfilter(b, a, tau, zi=lfilter_zi(b, a) * tau[0])
     return out
@@ -383,9 +347,9 @@ def direct_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
     ``inverse='discrete'``: the exact inverse of the ZOH model (:func:`motor_for_load`), which by
     linearity equals eq 5.10's reference (module docstring).  ``load_torque``: tau_ext [N m] of
     the rest of the robot, added to the right-hand side (module docstring)."""
-    q = _signal('q_desired', q_desired)
+    q = signal('q_desired', q_desired)
     dt = _dt(dt)
-    tau = None if load_torque is None else _signal('load_torque', load_torque, q.size)
+    tau = None if load_torque is None else signal('load_torque', load_torque, q.size)
     if inverse == 'discrete':
         out = motor_for_load(m, q, dt)
         return out if tau is None else out + deflection_reference(m, tau, dt)
@@ -394,7 +358,7 @@ def direct_reference(m: SingleMass, q_desired, dt, dq=None, ddq=None,
     if dq is None or ddq is None:
         raise ValueError('the continuous inverse needs the reference velocity dq and '
                          'acceleration ddq')
-    dq, ddq = _signal('dq', dq, q.size), _signal('ddq', ddq, q.size)
+    dq, ddq = signal('dq', dq, q.size), signal('ddq', ddq, q.size)
     rhs = m.Jl * ddq + m.dj * dq + m.kj * (q - q[0])
     if tau is not None:
         rhs = rhs + tau
@@ -428,9 +392,9 @@ def check_reference_limits(theta_m, dtheta_m, N, position_lower, position_upper,
     """Check a (modified) motor reference against load-side position limits [rad] and the
     velocity limit [rad/s] of its joint (compared as theta_m / N, dtheta_m / N); reports the
     largest excess of each, never raises for an excess (only for bad input)."""
-    th = _signal('theta_m', theta_m)
-    dth = _signal('dtheta_m', dtheta_m, th.size)
-    N = _positive('N', N)
+    th = signal('theta_m', theta_m)
+    dth = signal('dtheta_m', dtheta_m, th.size)
+    N = positive('N', N)
     try:
         lo, hi, vl = float(position_lower), float(position_upper), float(velocity_limit)
     except (TypeError, ValueError) as exc:
