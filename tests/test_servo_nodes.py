@@ -217,3 +217,81 @@ def test_sim_and_servo_survive_each_other_restarting(processes, graph):
     finally:
         g2.close()
     assert sim.poll() is None and servo.poll() is None
+
+
+_SLOW_CLIENT = r'''
+import os, sys
+sys.path.insert(0, os.environ["FLEXBOT_TESTS_DIR"])
+from flexbot_msgs.srv import RunIteration
+from harness import InProcessGraph
+g = InProcessGraph(int(os.environ["ROS_DOMAIN_ID"]))
+c = g.create_node("slow_client").create_client(RunIteration, "/flexbot/servo/run_iteration")
+assert c.wait_for_service(timeout_sec=30)
+print("sending", flush=True)
+r = g.call(c, RunIteration.Request(return_signals=True, timeout=float(sys.argv[1])), timeout=120)
+print("got", r.result.status, len(r.signals.time), flush=True)
+g.close()
+'''
+
+
+def test_a_big_reply_to_a_slow_client_loses_no_command_of_a_slow_sim(servo_graph, processes):
+    """A busy machine: the sim and the client that asked for the signals get no CPU while the
+    servo sends a reply of several MB. The command the sim waits for must still arrive when it
+    runs again. With the loop and the supervisor on one DDS participant the reply overflowed
+    its shared-memory segment and Fast DDS reclaimed that command (servo_node's docstring): the
+    sim's lockstep timeout braked the robot a second later and the next iteration aborted
+    unstable. The pause is kept under the 1 s lockstep timeout; a longer one (a slow machine)
+    judges nothing and is tried again (up to 3 times)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    graph, c = servo_graph
+    sim, servo = processes.procs[0], processes.procs[1]
+    assert sim.args[:4] == ['ros2', 'run', 'flexbot_sim', 'sim'], sim.args
+    # a 20 s hold at home: the 2.5 s wall-clock timeout ends it with ~5,000-10,000 samples
+    # recorded, 2-4 MB of signals (the segment is 512 KB)
+    r = graph.call(c['set_trajectory'], SetTrajectory.Request(
+        trajectory=_traj([(0.0, HOME), (20.0, HOME)])))
+    assert r.success, r.message
+    env = dict(os.environ, FLEXBOT_TESTS_DIR=os.path.dirname(os.path.abspath(__file__)))
+    judged = 0
+    for attempt in range(3):
+        timeouts = processes.output(sim).count('lockstep timeout')
+        replies = processes.output(servo).count('timeout: no end within')
+        child = subprocess.Popen([sys.executable, '-c', _SLOW_CLIENT, '2.5'], env=env,
+                                 stdout=subprocess.PIPE, text=True)
+        try:
+            assert child.stdout.readline().strip() == 'sending'
+            time.sleep(2.0)
+            os.kill(child.pid, signal.SIGSTOP)       # the client takes no fragment meanwhile
+            os.killpg(sim.pid, signal.SIGSTOP)       # nor the sim its command
+            t_stop = time.monotonic()
+            try:
+                wait_for(lambda: processes.output(servo).count('timeout: no end within')
+                         > replies, 10, what='the timed-out iteration\'s reply')
+                time.sleep(0.1)                      # the reply sent after the log line
+            finally:
+                os.killpg(sim.pid, signal.SIGCONT)
+                paused = time.monotonic() - t_stop
+                time.sleep(0.2)
+                os.kill(child.pid, signal.SIGCONT)
+            assert child.wait(60) == 0
+            assert child.stdout.read().startswith('got timeout')
+        finally:
+            if child.poll() is None:
+                child.kill()
+        time.sleep(1.5)              # a lost command: the sim's lockstep timeout by now
+        if paused > 0.8:
+            continue                 # too near the lockstep timeout to judge
+        judged += 1
+        assert processes.output(sim).count('lockstep timeout') == timeouts, (
+            f'the sim lost its command while paused {paused:.2f} s:\n'
+            + processes.output(sim)[-1500:])
+        break
+    if not judged:
+        pytest.skip('the sim was paused too long each time to judge (a very slow machine)')
+    # and the loop is fine: the arc repeats its cost of a separate run
+    assert graph.call(c['set_trajectory'], SetTrajectory.Request(task='arc:joint_1')).success
+    r = graph.call(c['run_iteration'], RunIteration.Request(), timeout=120)
+    assert r.success and r.result.status == 'ok', r.message

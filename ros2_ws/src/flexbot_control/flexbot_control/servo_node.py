@@ -8,6 +8,15 @@
   servo/set_gains, get_gains, set_trajectory, set_mode, run_iteration, the status topic and the
   per-iteration result topic. A run_iteration request blocks only this thread while the loop
   runs the task sample by sample.
+
+In the ``servo`` process the loop node is on an rclpy Context of its own, i.e. a DDS participant
+of its own (:func:`main`): Fast DDS's shared-memory transport sends everything a participant
+writes through one 512 KB segment, and a multi-MB reply (run_iteration's signals, 2.2 MB for
+the 2.5 s arc) overflows it; Fast DDS then reclaims the oldest buffers no reader has started on,
+and on a busy machine that was now and then the command of the sample the sim waited for. It
+came 1.0-1.9 s late (a reliable writer resends once a heartbeat, every 3 s by default, lets the
+reader ask): the sim's lockstep timeout braked the robot, and a next iteration starting within
+that second aborted as unstable (README, flexbot_control `servo`).
 """
 import array
 import math
@@ -132,6 +141,7 @@ class ServoLoop(Node):
         self._decode_load = samples.decoder(position=self._q_load, velocity=self._dq_load)
         self.p_cmd = SamplePublisher(self, MotorCommand, '/flexbot/motor/command', STREAM_QOS)
         self.sample_publishers = (self.p_cmd,)
+        self.encoders_topic = None       # resolved name, when subscribed
         if subscribe_samples:
             self.create_subscription(JointState, '/flexbot/load/joint_states', self.on_load,
                                      STREAM_QOS, raw=True)
@@ -140,8 +150,9 @@ class ServoLoop(Node):
             # fell behind, e.g. while the supervisor computed a new trajectory's feedforward,
             # skips the stale backlog instead of answering it sample by sample, too late for
             # the sim's lockstep timeout after the next reset
-            self.create_subscription(JointState, '/flexbot/motor/encoders', self.on_encoders,
-                                     ENCODER_QOS, raw=True)
+            self.encoders_topic = self.create_subscription(
+                JointState, '/flexbot/motor/encoders', self.on_encoders, ENCODER_QOS,
+                raw=True).topic_name
         self.get_logger().info(f'servo loop ready at {self.rate:g} Hz, gains {preset}, samples '
                                + ('from /flexbot/motor/encoders' if subscribe_samples else
                                   'handed over in process'))
@@ -484,6 +495,12 @@ class ServoSupervisor(Node):
             response.message = ('no encoder samples from the robot in the last 10 s (is the sim '
                                 'running?)')
             return response
+        # the robot in this node's view of the graph too: in the servo process the loop is a
+        # DDS participant of its own (main), so the samples reaching it do not say that this
+        # one has discovered the robot (and its sim/reset) yet, as after a start or a restart
+        topic = loop.encoders_topic
+        while topic and self.count_publishers(topic) == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
         start = core.start_posture()
         # the start a holding servo produces: the motor at F1 of the start posture, the load
         # sagging under gravity by tau_g/k (not the load exactly on the posture with the motor
@@ -700,7 +717,7 @@ def _spin_quietly(executor):
 
 
 def spin_loop_process(loop_nodes, supervisor, ready_message=None, side_nodes=(),
-                      per_sample_topics=True):
+                      per_sample_topics=True, loop_context=None):
     """The body of the servo and stack processes: the supervisor on its own executor thread,
     `loop_nodes` on one loop executor in this thread until the context shuts down (Ctrl-C,
     SIGTERM), then everything torn down: an EventsExecutor when the samples arrive as topics,
@@ -708,19 +725,23 @@ def spin_loop_process(loop_nodes, supervisor, ready_message=None, side_nodes=(),
     False; see flexbot_runtime.spinning.make_loop_executor). ``side_nodes`` (the tuning nodes
     composed with ``stack --with-tuning``) each get a MultiThreadedExecutor thread of their
     own: their long actions block a thread while they wait for the supervisor's services.
+    ``loop_context``: the Context the loop nodes were made on when it is not the default one
+    (the servo's own participant, see :func:`main`); it is shut down with the default one.
     Returns 0."""
     sup_exec = None
     side_execs = []
     try:
+        if loop_context is not None:       # one process: either context down ends both
+            rclpy.get_default_context().on_shutdown(loop_context.try_shutdown)
         sup_exec, _ = spin_supervisor(supervisor)
         for n in side_nodes:
             side_execs.append(spin_supervisor(n, num_threads=4, name=n.get_name())[0])
-        executor = make_loop_executor(per_sample_topics=per_sample_topics)
+        executor = make_loop_executor(context=loop_context, per_sample_topics=per_sample_topics)
         for n in loop_nodes:
             executor.add_node(n)
         if ready_message:
             loop_nodes[0].get_logger().info(ready_message)
-        spin_until_shutdown(executor)
+        spin_until_shutdown(executor, context=loop_context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -734,23 +755,31 @@ def spin_loop_process(loop_nodes, supervisor, ready_message=None, side_nodes=(),
             except Exception:  # noqa: BLE001 - shutting down
                 pass
         rclpy.try_shutdown()
+        if loop_context is not None:
+            loop_context.try_shutdown()
     return 0
 
 
 def main(args=None):
     rclpy.init(args=args)
+    # the loop's own participant (module docstring): the encoders it reads and the commands it
+    # writes go through a shared-memory segment that the supervisor's replies and the
+    # trajectories it is sent never fill. Same arguments (parameters, remapping) and domain.
+    loop_context = rclpy.Context()
+    rclpy.init(args=args, context=loop_context)
 
     def build(built):
-        built.append(ServoLoop())
+        built.append(ServoLoop(context=loop_context))
         built.append(ServoSupervisor(built[0]))
         return built
     # SIGTERM or Ctrl-C while starting: exit 0, as stack does; a bad parameter: say which, 2
     nodes, code = start_or_exit_code(build, 'servo')
     from flexbot_runtime.orphans import end_despite_stuck_callbacks
     if nodes is None:
+        loop_context.try_shutdown()
         return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('servo'))
     loop, supervisor = nodes
-    code = spin_loop_process([loop], supervisor)
+    code = spin_loop_process([loop], supervisor, loop_context=loop_context)
     # a run_iteration still waiting for the sim (gone, or cut off by SIGTERM) must not keep
     # the process alive for its timeout (as in stack)
     return end_despite_stuck_callbacks(code, logger=rclpy.logging.get_logger('servo'))
