@@ -20,9 +20,21 @@ free space of the arenas, reused by the next task but counted in RSS (shaping_ta
 66 MB of the 146 MB it added over the J1 rows were free chunks; no growth from one pass of the
 square to the next). :func:`trim` hands the free pages of every arena back (glibc
 ``malloc_trim``); the shaper's port calls it after each iteration.
+
+The middleware keeps messages too: rmw_fastrtps gives every writer and reader the history
+memory policy PREALLOCATED_WITH_REALLOC, whose payload pool keeps each released sample's buffer
+for reuse at the largest size it ever had, for the life of the entity, so after one square
+iteration the run_iteration reply (the signals, 10.5 MB serialised), the iteration_signals
+publisher's sample and the set_trajectory request (24,201 points, ~6 MB) stay allocated in the
+process whatever the next messages are (measured, server and client in one process: 10.5 MB of
+large blocks still in use after three 24,001-sample replies, 20.5 MB when the signals are also
+published; shaping_table's square: 2.2 -> 54 MB).  :func:`release_middleware_buffers` makes
+Fast DDS free a sample's buffer when it leaves the history (policy DYNAMIC), keeping
+rmw_fastrtps's other settings (then 0 MB and 20-26 MB, the latter the arrays in use).
 """
 import ctypes
 import ctypes.util
+import os
 
 M_MMAP_THRESHOLD = -3          # malloc.h (glibc)
 
@@ -61,3 +73,68 @@ def trim():
     malloc_trim.argtypes = (ctypes.c_size_t,)
     malloc_trim.restype = ctypes.c_int
     return malloc_trim(0) == 1
+
+
+#: Fast DDS profile: what rmw_fastrtps (Jazzy) sets when it does not leave the middleware's
+#: defaults (builtin discovery histories PREALLOCATED_WITH_REALLOC, data sharing off, the
+#: publish mode of RMW_FASTRTPS_PUBLICATION_MODE, default SYNCHRONOUS), with the writers' and
+#: readers' history memory policy DYNAMIC instead of PREALLOCATED_WITH_REALLOC
+_DYNAMIC_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <participant profile_name="flexbot_participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <readerHistoryMemoryPolicy>PREALLOCATED_WITH_REALLOC</readerHistoryMemoryPolicy>
+          <writerHistoryMemoryPolicy>PREALLOCATED_WITH_REALLOC</writerHistoryMemoryPolicy>
+        </builtin>
+      </rtps>
+    </participant>
+    <data_writer profile_name="flexbot_dynamic_writer" is_default_profile="true">
+      <qos>
+{publish_mode}        <data_sharing><kind>OFF</kind></data_sharing>
+      </qos>
+      <historyMemoryPolicy>DYNAMIC</historyMemoryPolicy>
+    </data_writer>
+    <data_reader profile_name="flexbot_dynamic_reader" is_default_profile="true">
+      <qos>
+        <data_sharing><kind>OFF</kind></data_sharing>
+      </qos>
+      <historyMemoryPolicy>DYNAMIC</historyMemoryPolicy>
+    </data_reader>
+  </profiles>
+</dds>
+"""
+
+
+def release_middleware_buffers():
+    """Let Fast DDS free each message's buffer when the sample leaves its writer's or reader's
+    history (history memory policy DYNAMIC), instead of keeping a pool of buffers as large as
+    the largest message each entity ever carried (module docstring).
+
+    Writes a default XML profile with rmw_fastrtps's own settings besides the policy to a
+    temporary file and sets ``FASTRTPS_DEFAULT_PROFILES_FILE`` and
+    ``RMW_FASTRTPS_USE_QOS_FROM_XML=1`` (without the latter rmw_fastrtps overrides the policy);
+    the ROS QoS of each entity still applies on top.  Call before the process's first
+    ``rclpy.init``.  Returns the profile's path, or None (nothing changed) when another RMW is
+    selected or either variable is already set (another profile, e.g. the recorder's reader
+    limits, is in charge).  Raises ValueError for an RMW_FASTRTPS_PUBLICATION_MODE other than
+    SYNCHRONOUS, ASYNCHRONOUS, AUTO or empty."""
+    import atexit
+    import tempfile
+    rmw = os.environ.get('RMW_IMPLEMENTATION') or 'rmw_fastrtps_cpp'
+    if not rmw.startswith('rmw_fastrtps') or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
+            or os.environ.get('RMW_FASTRTPS_USE_QOS_FROM_XML'):
+        return None
+    mode = os.environ.get('RMW_FASTRTPS_PUBLICATION_MODE', '') or 'SYNCHRONOUS'
+    if mode not in ('SYNCHRONOUS', 'ASYNCHRONOUS', 'AUTO'):
+        raise ValueError(f'RMW_FASTRTPS_PUBLICATION_MODE must be SYNCHRONOUS, ASYNCHRONOUS or '
+                         f'AUTO, got {mode!r}')
+    line = '' if mode == 'AUTO' else f'        <publishMode><kind>{mode}</kind></publishMode>\n'
+    fd, path = tempfile.mkstemp(prefix='flexbot_fastdds_dynamic_', suffix='.xml')
+    with os.fdopen(fd, 'w') as f:
+        f.write(_DYNAMIC_PROFILE.format(publish_mode=line))
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+    os.environ['RMW_FASTRTPS_USE_QOS_FROM_XML'] = '1'
+    atexit.register(lambda: os.path.exists(path) and os.remove(path))
+    return path

@@ -1,6 +1,7 @@
 """flexbot_runtime.heap: large blocks go back to the system when freed (the table scripts'
 memory over a run, issue 15 item 5)."""
 import ctypes.util
+import os
 import subprocess
 import sys
 
@@ -89,3 +90,48 @@ def test_trim_returns_the_free_chunks_inside_the_heap():
     assert kept > 40.0, f'the test no longer shows the retention ({kept:.1f} MB)'
     assert after < 10.0 and released == 'True', \
         f'{after:.1f} MB of ~60 MB freed stayed after trim() (returned {released})'
+
+
+def test_middleware_buffers_profile_sets_the_policy_and_keeps_rmws_settings(monkeypatch):
+    from flexbot_runtime.heap import release_middleware_buffers
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_FASTRTPS_USE_QOS_FROM_XML',
+                'RMW_FASTRTPS_PUBLICATION_MODE'):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    path = release_middleware_buffers()
+    assert path and os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == path
+    assert os.environ['RMW_FASTRTPS_USE_QOS_FROM_XML'] == '1'
+    with open(path) as f:
+        xml = f.read()
+    os.remove(path)
+    assert xml.count('<historyMemoryPolicy>DYNAMIC</historyMemoryPolicy>') == 2
+    assert xml.count('<data_sharing><kind>OFF</kind></data_sharing>') == 2
+    assert '<publishMode><kind>SYNCHRONOUS</kind></publishMode>' in xml
+    assert xml.count('PREALLOCATED_WITH_REALLOC') == 2          # the builtin discovery histories
+
+
+@pytest.mark.parametrize('env', [{'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'},
+                                 {'FASTRTPS_DEFAULT_PROFILES_FILE': '/tmp/other.xml'},
+                                 {'RMW_FASTRTPS_USE_QOS_FROM_XML': '1'}])
+def test_middleware_buffers_leave_another_rmw_or_profile_alone(monkeypatch, env):
+    from flexbot_runtime.heap import release_middleware_buffers
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_FASTRTPS_USE_QOS_FROM_XML'):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    before = dict(os.environ)
+    assert release_middleware_buffers() is None
+    assert dict(os.environ) == before
+
+
+def test_middleware_buffers_refuse_an_unknown_publication_mode(monkeypatch):
+    from flexbot_runtime.heap import release_middleware_buffers
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_FASTRTPS_USE_QOS_FROM_XML'):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    monkeypatch.setenv('RMW_FASTRTPS_PUBLICATION_MODE', 'FAST')
+    before = dict(os.environ)
+    with pytest.raises(ValueError, match='RMW_FASTRTPS_PUBLICATION_MODE'):
+        release_middleware_buffers()
+    assert dict(os.environ) == before
