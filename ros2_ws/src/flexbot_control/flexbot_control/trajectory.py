@@ -21,6 +21,7 @@ velocity limits (arrays, when given).
 
 from __future__ import annotations
 
+import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -254,6 +255,20 @@ def from_dense(q, dt, dq=None, ddq=None, joint_names=JOINT_NAMES, position_lower
     return Trajectory(t, q, dq, ddq, JOINT_NAMES, name, {'interpolant': 'dense', 'dt': dt})
 
 
+def _point_rows(points, attr):
+    """(rows, lengths) of the attribute ``attr`` of every point: rows a (K, m) float array
+    when every point holds its m values in an array('d') (rclpy's messages: one copy of the
+    buffers, no Python float per value; a dense square is 24,201 points x 18 values), else a
+    list of lists; lengths the set of the points' value counts."""
+    vals = [getattr(p, attr) for p in points]
+    lengths = {len(v) for v in vals}
+    if len(lengths) == 1 and all(isinstance(v, array.array) and v.typecode == 'd'
+                                 for v in vals):
+        m = next(iter(lengths))
+        return np.frombuffer(b''.join(vals), dtype=float).reshape(len(vals), m), lengths
+    return [list(v) for v in vals], lengths
+
+
 def from_joint_trajectory_msg(msg, dt, **kwargs) -> Trajectory:
     """Duck-typed trajectory_msgs/JointTrajectory (joint_names, points[].time_from_start.sec /
     nanosec,
@@ -262,17 +277,17 @@ def from_joint_trajectory_msg(msg, dt, **kwargs) -> Trajectory:
     if not points:
         raise ValueError('trajectory is empty: no points')
     t = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in points]
-    pos = [list(p.positions) for p in points]
-    if any(len(p) != len(msg.joint_names) for p in pos):
+    pos, n_pos = _point_rows(points, 'positions')
+    if n_pos != {len(msg.joint_names)}:
         raise ValueError(f'every point needs {len(msg.joint_names)} positions '
                          '(one per joint name)')
-    vel = [list(p.velocities) for p in points]
-    acc = [list(p.accelerations) for p in points]
-    has_v = all(len(v) > 0 for v in vel)
-    has_a = all(len(a) > 0 for a in acc)
-    if any(len(v) > 0 for v in vel) and not has_v:
+    vel, n_vel = _point_rows(points, 'velocities')
+    acc, n_acc = _point_rows(points, 'accelerations')
+    has_v = 0 not in n_vel
+    has_a = 0 not in n_acc
+    if max(n_vel) > 0 and not has_v:
         raise ValueError('velocities must be given for all points or for none')
-    if any(len(a) > 0 for a in acc) and not has_a:
+    if max(n_acc) > 0 and not has_a:
         raise ValueError('accelerations must be given for all points or for none')
     return from_points(t, pos, dt, velocities=vel if has_v else None,
                        accelerations=acc if has_a else None, joint_names=list(msg.joint_names),

@@ -1,5 +1,6 @@
 """Trajectory interpolation, resampling, exact derivatives and validation."""
 
+from array import array
 from types import SimpleNamespace
 
 import numpy as np
@@ -142,3 +143,49 @@ def test_joint_trajectory_message_duck_typed():
     np.testing.assert_allclose(tr.q, from_points(T_PTS, Q_PTS, DT).q, atol=1e-12)
     with pytest.raises(ValueError, match='empty'):
         from_joint_trajectory_msg(SimpleNamespace(joint_names=list(JOINT_NAMES), points=[]), DT)
+
+
+def _points(t_pts, q, dq=None, ddq=None):
+    """Duck-typed points with list fields (empty where not given)."""
+    return [SimpleNamespace(time_from_start=SimpleNamespace(sec=int(t),
+                                                            nanosec=int(round((t % 1) * 1e9))),
+                            positions=list(q[k]),
+                            velocities=[] if dq is None else list(dq[k]),
+                            accelerations=[] if ddq is None else list(ddq[k]))
+            for k, t in enumerate(t_pts)]
+
+
+def _as_arrays(points):
+    """The same points with array('d') fields, as rclpy's messages hold them."""
+    return [SimpleNamespace(time_from_start=p.time_from_start, positions=array('d', p.positions),
+                            velocities=array('d', p.velocities),
+                            accelerations=array('d', p.accelerations)) for p in points]
+
+
+def _msg(points):
+    return SimpleNamespace(joint_names=list(JOINT_NAMES), points=points)
+
+
+def test_joint_trajectory_message_array_fields_as_the_lists():
+    """rclpy's messages hold each point's values in an array('d'): read as one buffer, the same
+    trajectory as from lists, the same refusals (a point with 5 positions, velocities on some
+    points only)."""
+    dq = 0.1 * np.cos(Q_PTS)
+    ddq = 0.2 * np.sin(Q_PTS)
+    for args in ((), (dq,), (dq, ddq)):
+        ref = from_joint_trajectory_msg(_msg(_points(T_PTS, Q_PTS, *args)), DT)
+        tr = from_joint_trajectory_msg(_msg(_as_arrays(_points(T_PTS, Q_PTS, *args))), DT)
+        for x, y in ((tr.t, ref.t), (tr.q, ref.q), (tr.dq, ref.dq), (tr.ddq, ref.ddq)):
+            np.testing.assert_array_equal(x, y)
+    pts = _as_arrays(_points(T_PTS, Q_PTS, dq))
+    pts[2].positions = array('d', Q_PTS[2, :5])
+    with pytest.raises(ValueError, match='every point needs 6 positions'):
+        from_joint_trajectory_msg(_msg(pts), DT)
+    pts = _as_arrays(_points(T_PTS, Q_PTS, dq))
+    pts[1].velocities = array('d')
+    with pytest.raises(ValueError, match='velocities must be given for all points or for none'):
+        from_joint_trajectory_msg(_msg(pts), DT)
+    pts = _as_arrays(_points(T_PTS, Q_PTS, dq))
+    pts[3].positions = array('d', [np.nan, *Q_PTS[3, 1:]])
+    with pytest.raises(ValueError, match='non-finite value at point 3'):
+        from_joint_trajectory_msg(_msg(pts), DT)
