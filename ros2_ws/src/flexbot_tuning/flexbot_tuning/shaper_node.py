@@ -8,6 +8,8 @@ iteration (ILC, identification, evaluation) and the result carries the numbers a
 (:mod:`flexbot_tuning.shaping_plots`).  Cancel stops after the current iteration and loads the
 original task again.  One goal at a time (a second is rejected while one runs).
 """
+import array
+import gc
 import os
 import sys
 import threading
@@ -39,21 +41,31 @@ ACTION = '/flexbot/shaping/shape'
 
 
 def trajectory_msg(q, dq, ddq, dt):
-    """A dense JointTrajectory (one point per servo sample, with velocities and accelerations)."""
+    """A dense JointTrajectory (one point per servo sample, with velocities and accelerations).
+
+    Each point's values go in as array('d') cut from one buffer per field: the type the
+    message stores them in, taken as it is (no list of Python floats per point for the setter
+    to check and convert value by value)."""
     msg = JointTrajectory(joint_names=list(JOINT_NAMES))
     step = int(round(dt * 1e9))
+    bufs = [np.ascontiguousarray(x, dtype=float).tobytes() for x in (q, dq, ddq)]
+    width = 8 * np.shape(q)[1]
     pts = []
     for k in range(len(q)):
         ns = k * step
+        a, b = k * width, (k + 1) * width
         pts.append(JointTrajectoryPoint(
-            positions=q[k].tolist(), velocities=dq[k].tolist(), accelerations=ddq[k].tolist(),
+            positions=array.array('d', bufs[0][a:b]), velocities=array.array('d', bufs[1][a:b]),
+            accelerations=array.array('d', bufs[2][a:b]),
             time_from_start=Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
     msg.points = pts
     return msg
 
 
 def _flat(cols):
-    return np.ascontiguousarray(np.stack(cols, axis=1), dtype=float).ravel().tolist()
+    """Columns (T,) each -> sample-major flat array('d') (the request's float64[] fields take
+    it as it is: no Python float per value)."""
+    return array.array('d', np.ascontiguousarray(np.stack(cols, axis=1), dtype=float).tobytes())
 
 
 IMU_TOPIC = '/flexbot/imu'
@@ -141,12 +153,16 @@ class ServicePort(ServoPort):
                                                context=self.node.context)
         return self._cap_node
 
-    def call(self, client, request, timeout=None, while_waiting=None):
-        """Call and wait; ``while_waiting()`` runs every 50 ms meanwhile (the IMU drain)."""
+    def call(self, client, request, timeout=None, while_waiting=None, sent=None):
+        """Call and wait; ``while_waiting()`` runs every 50 ms meanwhile (the IMU drain),
+        ``sent()`` once the request is sent (rclpy has serialised it: the Python request is no
+        longer needed)."""
         timeout = self.timeout if timeout is None else timeout
         if not client.wait_for_service(timeout_sec=min(timeout, 10.0)):
             raise ShapingError(f'{client.srv_name} is not available')
         future = client.call_async(request)
+        if sent is not None:
+            sent()
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
         end = time.monotonic() + timeout
@@ -174,7 +190,11 @@ class ServicePort(ServoPort):
             js = sorted(what.feedforward)
             req.feedforward_joints = [JOINT_NAMES[j] for j in js]
             req.feedforward_torque = _flat([what.feedforward[j] for j in js])
-        r = self.call(self.c_traj, req)
+        # the request's points go as soon as it is sent, before the servo (in this process when
+        # composed) builds its task from its own copy: the task's objects then do not land in
+        # Python's arenas among the points and keep them (measured, square rows in one process:
+        # 93 -> 78-80 arenas of 1 MB, RSS 13-14 MB lower)
+        r = self.call(self.c_traj, req, sent=lambda: setattr(req, 'trajectory', JointTrajectory()))
         del req
         trim()      # the request's points (24,201 on the square; with the servo in this process
         #             its copy too): their small blocks' pages back to the system
@@ -363,6 +383,10 @@ class ShaperNode(Node):
                 result.plot_paths = write_plots(out, os.path.expanduser(plot_dir), model)
             except Exception as exc:  # noqa: BLE001 - plots are extra
                 self.get_logger().warn(f'plots not written: {exc}')
+            # the closed figures are reference cycles holding their lines' arrays and Agg
+            # buffers (+25-33 MB after a square goal) until the collector's next full pass
+            gc.collect()
+            trim()
         result.message = out.message + (' (applied)' if goal.apply else '') + \
             f'; {time.monotonic() - t_wall:.1f} s wall'
         handle.succeed()
