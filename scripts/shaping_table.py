@@ -6,6 +6,7 @@ code, without the action).  Usage: source scripts/env.sh && python scripts/shapi
 [--ilc 20] [--out out/shaping] [--skip-square] [--j2-identified]
 [--square-only K1 D1]"""
 import argparse
+import gc
 import os
 import random
 import sys
@@ -42,6 +43,14 @@ def compose():
 
 
 def main():
+    if 'PYTHONMALLOC' not in os.environ and sys.platform.startswith('linux'):
+        # Python's own small-object allocator frees a 1 MB arena only when no object in it
+        # lives: the square's dense trajectories (24,201 points per request and per copy, ~15
+        # MB of Python objects each) left ~20 MB of arenas behind, pinned by a few objects
+        # made meanwhile.  From glibc's malloc the freed objects' pages go back with the heap
+        # trims (flexbot_runtime.heap.trim).  The same process (pid) goes on with the setting.
+        os.environ['PYTHONMALLOC'] = 'malloc'
+        os.execv(sys.executable, [sys.executable, *sys.orig_argv[1:]])
     ap = argparse.ArgumentParser()
     ap.add_argument('--ilc', type=int, default=20)
     ap.add_argument('--out', default='out/shaping')
@@ -52,8 +61,9 @@ def main():
                     help='only the square part (J2, J3 identified as in the full run), with '
                     'these k_1, d_1 (e.g. those the full run identified)')
     opts = ap.parse_args()
-    from flexbot_runtime.heap import release_large_blocks
+    from flexbot_runtime.heap import release_large_blocks, release_middleware_buffers, trim
     release_large_blocks()      # the signals' MB-sized blocks back to the system when freed
+    release_middleware_buffers()    # and Fast DDS's copies of them (before rclpy.init)
     import pinocchio as pin
 
     from flexbot_description.linearize import two_mass_parameters
@@ -108,6 +118,10 @@ def main():
             print('    note:', note)
         if plots:
             write_plots(out, opts.out, model, prefix=plots + '_')
+            # the closed figures (reference cycles: until the collector's next full pass they
+            # hold their lines' arrays and Agg buffers, +25-33 MB per square row) go now
+            gc.collect()
+        trim()      # what the row's evaluation and plots freed: its pages back to the system
         return out
 
     def square_rows(k, d, ilc, j2_note):
