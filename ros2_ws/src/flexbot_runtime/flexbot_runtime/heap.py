@@ -34,9 +34,17 @@ rmw_fastrtps's other settings (then 0 MB and 20-26 MB, the latter the arrays in 
 """
 import ctypes
 import ctypes.util
+import functools
 import os
 
 M_MMAP_THRESHOLD = -3          # malloc.h (glibc)
+
+
+@functools.lru_cache(maxsize=1)
+def _libc():
+    """The C library, looked up once: ctypes.util.find_library runs ``ldconfig -p`` in a
+    subprocess on every call, and the shaper's port trims after every iteration."""
+    return ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6')
 
 
 def release_large_blocks(threshold=1 << 20):
@@ -50,7 +58,7 @@ def release_large_blocks(threshold=1 << 20):
     if not 4096 <= threshold <= 32 << 20:
         raise ValueError(f'threshold must be 4096 .. {32 << 20} bytes, got {threshold}')
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6')
+        libc = _libc()
         mallopt = libc.mallopt
     except (OSError, AttributeError):
         return False
@@ -66,7 +74,7 @@ def trim():
     Takes 1-25 ms with ~100 MB free in the arenas.  Returns True when memory was released,
     False when none was or where there is no glibc (a no-op there)."""
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6')
+        libc = _libc()
         malloc_trim = libc.malloc_trim
     except (OSError, AttributeError):
         return False
