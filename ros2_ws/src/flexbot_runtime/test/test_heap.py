@@ -96,7 +96,11 @@ def test_middleware_buffers_profile_sets_the_policy_and_keeps_rmws_settings(monk
     from flexbot_runtime.heap import release_middleware_buffers
     for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'RMW_FASTRTPS_USE_QOS_FROM_XML',
                 'RMW_FASTRTPS_PUBLICATION_MODE'):
-        monkeypatch.delenv(var, raising=False)
+        # set, then delete: monkeypatch records an absent variable only through setenv, and
+        # the call below sets two of them in os.environ; left behind, every later subprocess
+        # of the suite would load the removed profile (Fast DDS: "XMLPARSER Error")
+        monkeypatch.setenv(var, '')
+        monkeypatch.delenv(var)
     monkeypatch.setenv('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     path = release_middleware_buffers()
     assert path and os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == path
@@ -135,3 +139,11 @@ def test_middleware_buffers_refuse_an_unknown_publication_mode(monkeypatch):
     with pytest.raises(ValueError, match='RMW_FASTRTPS_PUBLICATION_MODE'):
         release_middleware_buffers()
     assert dict(os.environ) == before
+
+
+def test_middleware_buffers_test_leaves_no_profile_behind():
+    # runs after the test above (file order): its variables must be gone again
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in os.environ or \
+        os.path.exists(os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'])
+    assert os.environ.get('RMW_FASTRTPS_USE_QOS_FROM_XML') != '1' or \
+        'FASTRTPS_DEFAULT_PROFILES_FILE' in os.environ
