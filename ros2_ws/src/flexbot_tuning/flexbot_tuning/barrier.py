@@ -43,6 +43,8 @@ import numpy as np
 from flexbot_description.linearize import TwoMass, motor_state_space, stability_report
 from scipy import linalg, optimize
 
+from .checks import positive
+
 SERVO_DT = 5e-4            # the servo's sample time [s] (2 kHz)
 
 
@@ -70,13 +72,8 @@ def _gains(gains) -> np.ndarray:
 
 
 def _positive(x, name) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a number, got {x!r}') from exc
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f'{name} must be finite and > 0, got {x!r}')
-    return v
+    """checks.positive with this module's argument order (value first)."""
+    return positive(name, x)
 
 
 def plant_polynomials(tm) -> tuple[np.ndarray, np.ndarray]:

@@ -112,6 +112,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize, signal
 
+from .checks import positive as _pos
+
 __all__ = ['StepIdResult', 'log_decrement', 'joint_parameters', 'overshoot_peaks',
            'fit_damped_sinusoid', 'identify_from_step', 'motor_drive', 'driven_response',
            'SOURCES', 'METHODS', 'OUTPUTS']
@@ -119,16 +121,6 @@ __all__ = ['StepIdResult', 'log_decrement', 'joint_parameters', 'overshoot_peaks
 SOURCES = ('position', 'acceleration')
 METHODS = ('fit', 'peaks', 'fit_coulomb', 'ode')
 TWO_PI = 2.0 * np.pi
-
-
-def _pos(name, v):
-    try:
-        v = float(v)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a number, got {v!r}') from exc
-    if not np.isfinite(v) or v <= 0:
-        raise ValueError(f'{name} must be finite and > 0, got {v!r}')
-    return v
 
 
 def log_decrement(x1: float, x2: float, t1: float, t2: float) -> dict:
