@@ -155,10 +155,10 @@ def test_a_sigkilled_demo_takes_its_stack_along_and_a_foreign_stack_keeps_its_do
         assert f'[demo] skipping ROS domain {taken}: FlexBot nodes' in text, text[-2000:]
         domain = _domain_of(log_path)
         assert domain != taken
-        wait_for(lambda: [p for p in _children(proc.pid) if 'flexbot_control' in _cmdline(p)
-                          or 'stack' in _cmdline(p)], 30.0, what="the demo's stack process")
-        stack = [p for p in _children(proc.pid) if 'stack' in _cmdline(p)]
-        assert stack, [_cmdline(p) for p in _children(proc.pid)]
+        # one listing for the wait and the pick (two listings raced the stack's spawn: the
+        # first matched another child, the second ran before the stack's exec)
+        stack = wait_for(lambda: [p for p in _children(proc.pid) if 'stack' in _cmdline(p)],
+                         30.0, what="the demo's stack process")
         # the stack up on the demo's domain, then the demo killed without a chance to clean up
         wait_for(lambda: '/servo_supervisor' in flexbot_nodes_on(domain, wait=0.5).get(
             domain, ()), 60.0, what="the demo's stack on the graph", period=0.2)
