@@ -128,8 +128,7 @@ def release_middleware_buffers():
     selected or either variable is already set (another profile, e.g. the recorder's reader
     limits, is in charge).  Raises ValueError for an RMW_FASTRTPS_PUBLICATION_MODE other than
     SYNCHRONOUS, ASYNCHRONOUS, AUTO or empty."""
-    import atexit
-    import tempfile
+    from .fastdds import install_default_profile
     rmw = os.environ.get('RMW_IMPLEMENTATION') or 'rmw_fastrtps_cpp'
     if not rmw.startswith('rmw_fastrtps') or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
             or os.environ.get('RMW_FASTRTPS_USE_QOS_FROM_XML'):
@@ -139,10 +138,7 @@ def release_middleware_buffers():
         raise ValueError(f'RMW_FASTRTPS_PUBLICATION_MODE must be SYNCHRONOUS, ASYNCHRONOUS or '
                          f'AUTO, got {mode!r}')
     line = '' if mode == 'AUTO' else f'        <publishMode><kind>{mode}</kind></publishMode>\n'
-    fd, path = tempfile.mkstemp(prefix='flexbot_fastdds_dynamic_', suffix='.xml')
-    with os.fdopen(fd, 'w') as f:
-        f.write(_DYNAMIC_PROFILE.format(publish_mode=line))
-    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+    path = install_default_profile(_DYNAMIC_PROFILE.format(publish_mode=line),
+                                   prefix='flexbot_fastdds_dynamic_')
     os.environ['RMW_FASTRTPS_USE_QOS_FROM_XML'] = '1'
-    atexit.register(lambda: os.path.exists(path) and os.remove(path))
     return path

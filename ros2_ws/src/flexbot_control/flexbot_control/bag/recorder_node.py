@@ -62,6 +62,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
+from flexbot_runtime.fastdds import install_default_profile
 from flexbot_runtime.rclpy_private import take_queued
 from flexbot_runtime.spinning import sigint_without_keyboard_interrupt
 
@@ -100,20 +101,13 @@ def configure_fastdds_reader_limits(max_samples=200000):
     data-reader XML profile to a temporary file, points the variable at it and returns its path.
     Only the resource limits are set; the ROS QoS of each entity still applies on top.
     """
-    import atexit
-    import tempfile
     rmw = os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     if not rmw.startswith('rmw_fastrtps') or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
         return None
     max_samples = int(max_samples)
     if max_samples <= 0:
         raise ValueError(f'max_samples must be positive, got {max_samples}')
-    fd, path = tempfile.mkstemp(prefix='flexbot_fastdds_', suffix='.xml')
-    with os.fdopen(fd, 'w') as f:
-        f.write(_FASTDDS_READER_PROFILE.format(n=max_samples))
-    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
-    atexit.register(lambda: os.path.exists(path) and os.remove(path))
-    return path
+    return install_default_profile(_FASTDDS_READER_PROFILE.format(n=max_samples))
 
 
 def import_message_class(type_name):
