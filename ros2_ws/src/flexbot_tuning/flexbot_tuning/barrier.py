@@ -95,8 +95,18 @@ def controller_numerator(gains) -> np.ndarray:
 def characteristic_polynomial(tm, gains) -> np.ndarray:
     """s^2 alpha(s) + beta(s) C_num(s): its roots are the closed-loop poles (eq 3.10)."""
     beta, alpha = plant_polynomials(tm)
-    return np.polyadd(np.polymul(alpha, [1.0, 0.0, 0.0]),
-                      np.polymul(beta, controller_numerator(gains)))
+    return _characteristic(beta, alpha, controller_numerator(gains))
+
+
+def _characteristic(beta, alpha, cnum, alpha_s2=None) -> np.ndarray:
+    """s^2 alpha(s) + beta(s) cnum(s); ``alpha_s2``: np.polymul(alpha, [1, 0, 0]) if known.
+    np.polymul is np.convolve of the polynomials stripped of leading zeros, so without such
+    zeros the convolution is the same array (the Barrier's per-point path)."""
+    if alpha_s2 is None:
+        alpha_s2 = np.polymul(alpha, [1.0, 0.0, 0.0])
+    if beta[0] != 0 and cnum[0] != 0:
+        return np.polyadd(alpha_s2, np.convolve(beta, cnum))
+    return np.polyadd(alpha_s2, np.polymul(beta, cnum))
 
 
 def closed_loop_poles(tm, gains) -> np.ndarray:
@@ -108,8 +118,25 @@ def open_loop(tm, gains, s) -> np.ndarray:
     """L(s) = G_dmu(s) C_num(s) / s^2 at complex ``s`` (vectorised)."""
     beta, alpha = plant_polynomials(tm)
     s = np.asarray(s, dtype=complex)
-    return np.polyval(beta, s) / np.polyval(alpha, s) * np.polyval(
-        controller_numerator(gains), s) / s ** 2
+    return _open_loop(beta, alpha, controller_numerator(gains), s)
+
+
+def _open_loop(beta, alpha, cnum, s):
+    """L(s) of :func:`open_loop` from the polynomials, s a complex array (or 0-d array)."""
+    return _polyval(beta, s) / _polyval(alpha, s) * _polyval(cnum, s) / s ** 2
+
+
+_ZERO = np.zeros((), dtype=complex)
+
+
+def _polyval(p, x):
+    """np.polyval(p, x) of a coefficient array p and a complex array x (0-d: a point), the
+    same Horner steps from the same zero (y = y x + p_i), without its argument handling: eq
+    3.13's search evaluates L at single points ~40 times per barrier evaluation."""
+    y = _ZERO if x.ndim == 0 else np.zeros_like(x)
+    for pv in p:
+        y = y * x + pv
+    return y
 
 
 def open_loop_gain_derivative(tm, gains, s) -> np.ndarray:
@@ -173,6 +200,23 @@ def sampled_pole_modulus(tm, gains, dt: float = SERVO_DT) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(acl))))
 
 
+_PLANT_CACHE: dict = {}
+
+
+def _plant(tm: TwoMass):
+    """(beta, alpha, roots of alpha, roots of beta, s^2 alpha) of the model, cached per model
+    (they do not depend on the gains; eq 3.13's search and the pole check ask for them at every
+    point).  Read only."""
+    hit = _PLANT_CACHE.get(tm)
+    if hit is None:
+        beta, alpha = plant_polynomials(tm)
+        hit = (beta, alpha, np.roots(alpha), np.roots(beta), np.polymul(alpha, [1.0, 0.0, 0.0]))
+        if len(_PLANT_CACHE) > 256:
+            _PLANT_CACHE.clear()
+        _PLANT_CACHE[tm] = hit
+    return hit
+
+
 @dataclass(frozen=True)
 class BarrierResult:
     """Eq 3.13 for one joint: value B, maximiser omega* [rad/s] on s = -sigma_0 + j omega, the
@@ -183,10 +227,12 @@ class BarrierResult:
     max_real_part: float
 
 
-def _search_grid(tm, gains, sigma0, points):
-    beta, alpha = plant_polynomials(tm)
-    roots = np.concatenate([np.roots(alpha), np.roots(beta), closed_loop_poles(tm, gains),
-                            np.roots(controller_numerator(gains)) if gains[1] > 0 else []])
+def _search_grid(tm, gains, sigma0, points, poles, cnum):
+    """The omega grid of eq 3.13's search; ``poles`` the closed-loop poles at ``gains``,
+    ``cnum`` their controller numerator."""
+    roots_alpha, roots_beta = _plant(tm)[2:4]
+    roots = np.concatenate([roots_alpha, roots_beta, poles,
+                            np.roots(cnum) if gains[1] > 0 else []])
     scale = max(np.max(np.abs(roots)) if roots.size else 1.0, sigma0, 1.0)
     lo = min(1e-3, 1e-3 * sigma0)
     return np.concatenate([[0.0], np.geomspace(lo, 10.0 * scale, int(points))])
@@ -203,14 +249,25 @@ def barrier_313(tm, gains, sigma0: float, gamma: float = 1.0,
     gamma = _positive(gamma, 'gamma')
     if int(points) != points or points < 10:
         raise ValueError(f'points must be an integer >= 10, got {points!r}')
-    worst = float(np.max(closed_loop_poles(tm, g).real))
+    return _barrier_313(tm, g, sigma0, gamma, points, closed_loop_poles(tm, g))
+
+
+def _barrier_313(tm: TwoMass, g: np.ndarray, sigma0: float, gamma: float, points: int,
+                 poles: np.ndarray) -> BarrierResult:
+    """:func:`barrier_313` of checked arguments (g from _gains, sigma0 and gamma floats > 0)
+    and the closed-loop poles at g; the polynomials are computed once, not per evaluation of
+    the search's objective."""
+    worst = float(np.max(poles.real))
     if worst >= -sigma0:
         return BarrierResult(np.inf, np.nan, np.full(3, np.nan), worst)
+    beta, alpha = _plant(tm)[:2]
+    cnum = controller_numerator(g)
 
     def f(om):        # -(1 / |1 + L|^2), to minimise
-        return -1.0 / np.abs(1.0 + open_loop(tm, g, -sigma0 + 1j * om)) ** 2
+        return -1.0 / np.abs(1.0 + _open_loop(beta, alpha, cnum, np.asarray(
+            -sigma0 + 1j * om, dtype=complex))) ** 2
 
-    om = _search_grid(tm, g, sigma0, points)
+    om = _search_grid(tm, g, sigma0, points, poles, cnum)
     vals = f(om)
     # interior local maxima of 1/|1+L|^2 (and omega = 0, a maximum by symmetry when it beats its
     # neighbour); L is strictly proper, so 1/|1+L|^2 -> 1 as omega -> inf: that limit is the
@@ -317,8 +374,8 @@ class Barrier:
         if int(points) != points or points < 10:
             raise ValueError(f'points must be an integer >= 10, got {points!r}')
         self.points = int(points)
-        self._cache_key = None
-        self._cache = None
+        self._cache: dict = {}          # gains bytes -> [BarrierResult], the last few points
+        self._poles: dict = {}          # (joint, gains bytes) -> closed-loop poles
         J = len(self.models)
         if J == 0:
             raise ValueError('Barrier needs at least one joint model')
@@ -336,16 +393,37 @@ class Barrier:
                              f'got {x.size}')
         return x.reshape(-1, 3)
 
+    def _closed_loop_poles(self, j, g) -> np.ndarray:
+        """closed_loop_poles of joint j at its gains g (checked), cached: the tuner checks a
+        point (continuous_ok) and then evaluates eq 3.13 there."""
+        key = (j, g.tobytes())
+        hit = self._poles.get(key)
+        if hit is None:
+            if len(self._poles) > 64:
+                self._poles.clear()
+            beta, alpha, _, _, alpha_s2 = _plant(self.models[j])
+            hit = self._poles[key] = np.roots(
+                _characteristic(beta, alpha, controller_numerator(g), alpha_s2))
+        return hit
+
     def results(self, x) -> list[BarrierResult]:
-        """Eq 3.13 per joint at x; the last x is cached (value and gradient ask for the same
-        point one after the other)."""
+        """Eq 3.13 per joint at x; the last few x are cached (value and gradient ask for the
+        same point one after the other; the seeker evaluates its centre after an update and
+        again at the next update, with the run's perturbed point in between)."""
         g = self._split(x)
         key = g.tobytes()
-        if key != self._cache_key:
-            self._cache = [barrier_313(m, gj, s, c, points=self.points) for m, gj, s, c in
-                           zip(self.models, g, self.sigma0, self.gamma)]
-            self._cache_key = key
-        return list(self._cache)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = []
+            for j, (m, gj, s, c) in enumerate(zip(self.models, g, self.sigma0, self.gamma)):
+                gj = _gains(gj)                     # barrier_313's checks, in its order
+                s, c = _positive(s, 'sigma0'), _positive(c, 'gamma')
+                hit.append(_barrier_313(m, gj, s, c, self.points,
+                                        self._closed_loop_poles(j, gj)))
+            if len(self._cache) >= 4:
+                del self._cache[next(iter(self._cache))]      # the oldest
+            self._cache[key] = hit
+        return list(hit)
 
     def value(self, x) -> float:
         """Sum of eq 3.13 over the joints (+inf outside the domain)."""
@@ -360,7 +438,7 @@ class Barrier:
         try:
             gains = self._split(x)
             for j, (m, g, s) in enumerate(zip(self.models, gains, self.sigma0)):
-                worst = float(np.max(closed_loop_poles(m, g).real))
+                worst = float(np.max(self._closed_loop_poles(j, _gains(g)).real))
                 if worst >= -s:
                     return False, (f'joint {j}: closed-loop pole real part {worst:.4g} 1/s is '
                                    f'not left of -sigma_0 = {-s:.4g}')

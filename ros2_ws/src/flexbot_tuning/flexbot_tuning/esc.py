@@ -357,7 +357,6 @@ class GradientEstimator:
         y = _scalar(y, 'cost sample')
         P = self.a.size
         out = np.empty(P)
-        eps = perturbation(n, self.a, self.w)
         yb = np.empty(P)
         for i, (num, den) in enumerate(self._bp):
             yi, self._zi_bp[i] = signal.lfilter(num, den, [y], zi=self._zi_bp[i])
@@ -371,6 +370,7 @@ class GradientEstimator:
                                                    [demod[i]], zi=self._zi_lp[i])
                 out[i] = g[0]
         else:
+            eps = perturbation(n, self.a, self.w)
             r = np.empty((P, P))
             for i, (num, den) in enumerate(self._bp):
                 for j in range(P):
@@ -652,6 +652,7 @@ class ExtremumSeeker:
         self._jref: Optional[float] = None   # reference subtracted before the band-passes
         self.n = 0                           # pending iteration (global count)
         self._m = 0                          # index since the last estimator restart
+        self._eps_cache = None               # (key, eps) of _eps
         self.gradient = None
         self.gradient_relative = None
         self.barrier_value = None if barrier is None else float(barrier.value(self.x))
@@ -662,7 +663,12 @@ class ExtremumSeeker:
 
     # -- what to run
     def _eps(self) -> np.ndarray:
-        return perturbation(self._m, self.amplitudes, self.frequencies)
+        """eps_n of the pending iteration (a copy; computed once per iteration: the tuner asks
+        for it three times, the gains to run, the ones told, the rate's record)."""
+        key = (self._m, self.amplitudes.tobytes(), self.frequencies.tobytes())
+        if self._eps_cache is None or self._eps_cache[0] != key:
+            self._eps_cache = (key, perturbation(self._m, self.amplitudes, self.frequencies))
+        return self._eps_cache[1].copy()
 
     def next_parameters(self) -> np.ndarray:
         """Gains [absolute] to run at the pending iteration: x_k + x_1 eps_n (eps relative to the
