@@ -36,3 +36,60 @@ def _check(sim):
     assert r.success, r.message
     np.testing.assert_array_equal(robot.q, np.asarray(Q))            # the load on the posture
     assert np.abs(robot.theta / N - np.asarray(Q))[1] > 1e-5          # the motor deflected
+
+
+def test_reset_rest_is_the_lockstep_settle_and_bad_rests_change_nothing(graph):
+    """Reset.rest_samples (the servo's settle stepped inside the reset, flexbot_sim.rest): the
+    state and the next sample are those of a reset followed by the same samples stepped one by
+    one under the same torque, as the lockstep loop steps them; the same request again comes
+    from the cache with the same state; a bad rest is refused and changes nothing."""
+    from flexbot_sim.sim_node import SimNode
+    sim = SimNode(context=graph.context)          # not spun: stepped by hand below
+    try:
+        robot = sim.robot
+        tau = list(0.97 * robot.gravity_torque(np.asarray(Q)) / sim.params.gear_ratio)
+
+        def state():
+            return b''.join(np.asarray(x, dtype=float).tobytes() for x in (
+                robot.q, robot.dq, robot.theta, robot.dtheta, robot.tau_applied,
+                sim.c_enc.position, sim.c_enc.velocity, sim.c_imu.linear_acceleration,
+                sim.c_imu.angular_velocity)) + str(sim.k).encode()
+        request = dict(position=Q, hold_motor=True, reseed=True, seed=5)
+        # the settle as the lockstep loop steps it: reset, then sample after sample
+        k0 = sim.k
+        r = sim.on_reset(Reset.Request(**request), Reset.Response())
+        assert r.success, r.message
+        sim.tau[:] = tau
+        for _ in range(400):
+            sim.advance()                         # step under sim.tau, publish the next sample
+        lockstep = state()
+        assert sim.k == k0 + 401
+        # the same settle as the reset's rest, then once more from the cache
+        for cached in (False, True):
+            r = sim.on_reset(Reset.Request(**request, rest_samples=400, rest_effort=tau),
+                             Reset.Response())
+            assert r.success, r.message
+            assert ('(cached)' in r.message) == cached, r.message
+            assert 'after 400 samples at rest' in r.message
+            assert r.stamp.sec * 1_000_000_000 + r.stamp.nanosec == sim.k * sim.dt_ns
+            k_before, sim.k = sim.k, k0 + 401     # the stamps aside, the same state
+            assert state() == lockstep
+            sim.k = k_before
+        # and it moved: the torque does not hold the robot there
+        assert np.max(np.abs(robot.q - np.asarray(Q))) > 1e-4
+        before = state()
+        bad = [dict(rest_samples=10, rest_effort=tau[:5]),
+               dict(rest_samples=10, rest_effort=[float('nan')] + tau[1:]),
+               dict(rest_samples=10, rest_effort=[1e6] + tau[1:]),
+               dict(rest_samples=10_000_000, rest_effort=tau),
+               dict(rest_samples=0, rest_effort=tau),
+               dict(rest_samples=10, rest_effort=tau, name=['joint_1'] * 6)]
+        for extra in bad:
+            args = dict(request, **extra)
+            if 'name' in extra:
+                args['position'] = Q
+            r = sim.on_reset(Reset.Request(**args), Reset.Response())
+            assert not r.success and r.message.startswith('reset refused'), (extra, r.message)
+            assert state() == before, extra
+    finally:
+        sim.destroy_node()

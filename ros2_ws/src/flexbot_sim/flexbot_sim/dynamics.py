@@ -492,6 +492,13 @@ class FlexibleJointRobot:
         self.payload_com = c.copy()
         self._evaluate()
 
+    def configuration_key(self) -> tuple:
+        """What the state reached from a reset depends on besides the reset's own arguments:
+        brakes, locks, model switches, payload, substeps (a key of flexbot_sim.rest.RestCache)."""
+        return (self.brakes.tobytes(), self.locked.tobytes(), self.friction, self.damping,
+                self.transmission_error, self.drive, float(self.payload_mass),
+                np.asarray(self.payload_com, dtype=float).tobytes(), self.substeps)
+
     # ------------------------------------------------------------------ state
     def _check_q(self, q, name='q_load', check_limits=True) -> np.ndarray:
         arr = np.asarray(q, dtype=float)

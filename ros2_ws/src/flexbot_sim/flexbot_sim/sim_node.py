@@ -15,6 +15,7 @@ It starts with the brakes on, streaming in real time. Commands that are non-fini
 length, name unknown joints or carry a stale stamp are rejected and counted; the last good
 command (or the brakes) holds.
 """
+import collections
 import math
 import sys
 import time
@@ -42,6 +43,7 @@ from flexbot_runtime.qos import STREAM_QOS
 from flexbot_runtime.params import describe
 from flexbot_runtime.sample_publisher import SamplePublisher
 from flexbot_sim.dynamics import FlexibleJointRobot
+from flexbot_sim.rest import RestCache, rest
 from flexbot_sim.sensors import MotorEncoders, ToolImu
 from flexbot_sim.truth import load_truth_params
 from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,
@@ -54,6 +56,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 
 
 _desc = describe          # flexbot_runtime.params: a descriptor, with a range when given
+MAX_REST_S = 10.0         # longest rest a reset takes (its callback steps every sample of it)
 
 
 class SimNode(Node):
@@ -146,6 +149,8 @@ class SimNode(Node):
         self._k_origin = 0
         self._cmd_buf = np.zeros(6)
         self._controller = None          # in-process controller (attach_controller)
+        self._rest_cache = RestCache()   # states after a reset's rest (flexbot_sim.rest)
+        self._pending_resets = collections.deque()     # post_reset: (request, then, future)
         self._enc_pos = self._enc_vel = None
 
         # --- the per-sample messages: codecs writing the wire bytes in place
@@ -301,6 +306,33 @@ class SimNode(Node):
         self._wall_origin, self._k_origin = time.monotonic(), self.k
         self.message = 'controller coupled in process'
 
+    def post_reset(self, request, then=None):
+        """A sim/reset (a Reset.Request) run on the sample loop's thread at its next sample
+        boundary, for a coupled controller in this process (the composed stack's servo: no DDS
+        round trip, no wait for the executor between slices). ``then(response)`` runs on that
+        thread right after a successful reset, before the first sample of the new state is
+        handed to the controller (the servo sets its start there). Returns a
+        concurrent.futures.Future of the Reset.Response; a future cancelled before it ran is
+        dropped, so a caller that gave up never has the robot reset under it later."""
+        import concurrent.futures
+        future = concurrent.futures.Future()
+        self._pending_resets.append((request, then, future))
+        return future
+
+    def _serve_pending_resets(self):
+        while self._pending_resets:
+            request, then, future = self._pending_resets.popleft()
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                response = self.on_reset(request, Reset.Response())
+                if then is not None and response.success:
+                    then(response)
+            except Exception as exc:  # noqa: BLE001 - the caller gets it
+                future.set_exception(exc)
+            else:
+                future.set_result(response)
+
     def _ask_controller(self):
         """The coupled controller's torque for the current sample into self.tau; False (and
         the brakes on) when it gives none or a non-finite one."""
@@ -324,7 +356,10 @@ class SimNode(Node):
         max_rtf = self.max_rtf
         if max_rtf > 0.0 and now - self.last_sample_wall > 0.1:
             self._wall_origin, self._k_origin = now, self.k     # resume pacing after a pause
+        pending = self._pending_resets
         while True:
+            if pending:                          # a reset posted by the controller's servo
+                self._serve_pending_resets()
             self._ask_controller()
             if max_rtf > 0.0:
                 ahead = (self.k - self._k_origin) * self.dt / max_rtf - (
@@ -397,6 +432,8 @@ class SimNode(Node):
 
     @quiet_at_shutdown
     def on_wall_tick(self):
+        if self._pending_resets:
+            self._serve_pending_resets()
         if self._controller is not None and self.mode == 'lockstep':
             self._run_coupled_slice()
             return
@@ -443,21 +480,38 @@ class SimNode(Node):
                 for n, v in zip(names, request.position):
                     q[JOINT_NAMES.index(n)] = v
                 q = self._checked_posture(q)
-            if request.hold_motor:
-                q_load, theta = self._holding_equilibrium(q)
-                self.robot.reset(q_load, theta=theta)
-            else:
-                self.robot.reset(q)
-            if request.reseed:
-                self.imu.reset(int(request.seed))
-            self.encoders.reset(self.robot.theta)
-            self.robot.set_brakes(np.full(6, bool(request.brakes)))
-            self.tau[:] = 0.0
+            n_rest, tau_rest = self._rest_request(request)
+            # the state after a rest repeats for the same request (a tuning run resets to the
+            # same start before every iteration): from the cache (flexbot_sim.rest)
+            key = None
+            if n_rest and request.reseed:
+                key = (q.tobytes(), bool(request.hold_motor), int(request.seed),
+                       bool(request.brakes), tau_rest.tobytes(), n_rest, self.dt,
+                       self.pub_imu or self.pub_truth, self.robot.configuration_key())
+            objs = (self.robot, self.encoders, self.imu)
+            cached = key is not None and self._rest_cache.get(key, objs)
+            if not cached:
+                if request.hold_motor:
+                    q_load, theta = self._holding_equilibrium(q)
+                    self.robot.reset(q_load, theta=theta)
+                else:
+                    self.robot.reset(q)
+                if request.reseed:
+                    self.imu.reset(int(request.seed))
+                self.encoders.reset(self.robot.theta)
+                self.robot.set_brakes(np.full(6, bool(request.brakes)))
+                if n_rest:
+                    rest(self.robot, self.encoders, self.imu, tau_rest, n_rest, self.dt,
+                         read_imu=self.pub_imu or self.pub_truth)
+                    if key is not None:
+                        self._rest_cache.put(key, objs)
+            self.tau[:] = tau_rest if n_rest else 0.0
         except ValueError as exc:
             response.success, response.message = False, f'reset refused: {exc}'
             return response
-        # a new sample of the new state; the command pending for the old one is now stale
-        self.k += 1
+        # a new sample of the new state (after its rest: the clock went on meanwhile, nothing
+        # was published); the command pending for the old one is now stale
+        self.k += 1 + n_rest
         self.publish_sample()
         sec, nsec = self.stamp_of(self.k)
         response.stamp = TimeMsg(sec=int(sec), nanosec=int(nsec))
@@ -469,12 +523,41 @@ class SimNode(Node):
             self._wall_origin, self._k_origin = time.monotonic(), self.k
         response.success = True
         held = ' (the motor held there, the load in equilibrium)' if request.hold_motor else ''
+        rested = (f' after {n_rest} samples at rest under the given torques'
+                  f'{" (cached)" if cached else ""}') if n_rest else ''
         response.message = (f'reset to {np.array2string(q, precision=4)}{held} at sample {self.k}'
-                            f'{", reseeded" if request.reseed else ""}, brakes '
+                            f'{rested}{", reseeded" if request.reseed else ""}, brakes '
                             f'{"on" if request.brakes else "off"}')
         self.message = response.message
         self.get_logger().info(response.message)
         return response
+
+    def _rest_request(self, request):
+        """(samples, torques in joint order) of a reset's rest; ValueError for a bad one."""
+        n = int(request.rest_samples)
+        effort = list(request.rest_effort)
+        if n == 0:
+            if effort:
+                raise ValueError('rest_effort given without rest_samples')
+            return 0, None
+        limit = int(round(MAX_REST_S * self.rate))
+        if n > limit:
+            raise ValueError(f'rest_samples {n} is more than {MAX_REST_S:g} s ({limit} samples)')
+        names = list(request.name) or list(JOINT_NAMES)
+        if sorted(names) != sorted(JOINT_NAMES):
+            raise ValueError(f'rest_effort needs each of the 6 joints once in name, got {names}')
+        if len(effort) != 6:
+            raise ValueError(f'rest_samples needs rest_effort with 6 torques, got {len(effort)}')
+        tau = np.empty(6)
+        for name, v in zip(names, effort):
+            tau[JOINT_NAMES.index(name)] = v
+        if not np.all(np.isfinite(tau)):
+            raise ValueError(f'rest_effort has non-finite torques: {tau.tolist()}')
+        lim = self.params.torque_limit
+        over = [f'{JOINT_NAMES[i]}={tau[i]:g}' for i in range(6) if abs(tau[i]) > lim[i]]
+        if over:
+            raise ValueError('rest_effort beyond the torque limits: ' + ', '.join(over))
+        return n, tau
 
     def _holding_equilibrium(self, q_hold):
         """(load posture, motor angles) of a servo holding q_hold: the motor at N q_hold and the
