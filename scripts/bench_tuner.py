@@ -5,18 +5,20 @@
    the Tune action of a tuner node in this process, against the composed stack started as a
    process (`ros2 run flexbot_control stack --no-recorder`): wall clock of the goal, the time
    inside servo/run_iteration (the servo's reset, settle and sample loop), and the tuner's own
-   time per iteration (everything else: set_gains round trip with the servo's stability check,
-   the gradient, the barrier and the step search, feedback), with the quick-service round trips
-   apart.
+   time per iteration (everything else: the gradient, the barrier and the step search,
+   feedback; the gains go with the run_iteration request, checked inside it), with the
+   quick-service round trips (set_gains only to restore gains after a failed iteration) apart.
 2. The core alone (no ROS): EscTuning steps against an instant fake servo (a quadratic cost),
    i.e. the gradient estimate, eq 3.13 with its gradient, the step-size tree with the sampled
    check, per iteration.
 3. Inside servo/run_iteration (item 7 counts all of it but the sample loop): the composed stack
    in this process (flexbot_tuning.stack_runner, the same build_stack as the stack process),
-   set_gains (checked) + run_iteration of arc:joint_1 as the tuner sends them, with the
+   run_iteration of arc:joint_1 with a gain change in the request, as the tuner sends it, with the
    supervisor's phases timestamped by wrappers around its methods: the streaming check and arm
-   before the reset, the sim/reset round trip, the settle (reset reply to the first task
-   sample: settle_samples counted from the reset, at the hold's per-sample speed), the sample
+   before the reset, the sim/reset (in the composed stack run on the sample loop's thread,
+   with the settle's samples stepped inside it as its rest: until the reply or the first task
+   sample, whichever comes first), the settle margin (reply to the first task sample: the
+   lockstep samples of the settle over DDS, none in process), the sample
    loop (first to last task sample), the wake-up after the last sample, the result (eq 3.27 and
    the norms, core.result) and the message building, and the reply's way back.
 The machine's load average is printed with the figures (2 shared CPUs: figures move with it).
@@ -76,11 +78,10 @@ def core_only(iterations):
     return np.array(times)
 
 
-PHASES = (('set_gains', 'set_gains round trip (outside run_iteration)'),
-          ('call', 'run_iteration request to its callback'),
-          ('pre_reset', 'streaming check + arm, before the reset'),
-          ('reset', 'sim/reset round trip'),
-          ('settle', 'settle: reset reply -> first task sample'),
+PHASES = (('call', 'run_iteration request to its callback'),
+          ('pre_reset', 'gains (checked) + streaming check + arm'),
+          ('reset', 'sim/reset with its rest, to the reply or the start'),
+          ('settle', 'settle margin: reset reply -> first task sample'),
           ('loop', 'sample loop (first -> last task sample)'),
           ('wake', 'last sample -> the response is built'),
           ('result', 'core.result (eq 3.27, norms)'),
@@ -92,6 +93,8 @@ def inside_split(iterations, domain):
     """Section 3 of the module docstring: per-phase times [s] of each iteration, a dict of
     arrays (the first iteration, which loads the task, left out)."""
     from flexbot_control.cascade import TABLE_3_1_INITIAL
+
+    from flexbot_msgs.srv import RunIteration
 
     from flexbot_tuning.stack_runner import StackRunner
     r = StackRunner(domain, log_level='warn')
@@ -110,16 +113,15 @@ def inside_split(iterations, domain):
     for obj, name, key in ((sup, '_run', 'run'), (sup, '_respond', 'respond'),
                            (core, 'result', 'result'), (core, '_finish', 'finish')):
         stamp(obj, name, key)
-    call = sup._call
+    for name in ('_reset_direct', '_reset_over_dds'):      # the reset, in process or DDS
+        f = getattr(sup, name)
 
-    def timed_call(client, request, timeout):
-        if client is not sup.c_reset:
-            return call(client, request, timeout)
-        t['reset_in'] = time.perf_counter()
-        out = call(client, request, timeout)
-        t['reset_out'] = time.perf_counter()
-        return out
-    sup._call = timed_call
+        def timed_reset(*args, _f=f):
+            t['reset_in'] = time.perf_counter()
+            out = _f(*args)
+            t['reset_out'] = time.perf_counter()
+            return out
+        setattr(sup, name, timed_reset)
     run_sample = core._run_sample
 
     def first_sample(*args):
@@ -135,18 +137,20 @@ def inside_split(iterations, domain):
         for k in range(iterations + 1):
             g = {key: v.copy() for key, v in base.items()}
             g['kp'][0] *= 1.0 + 0.01 * (k % 3)          # a gain change per iteration
-            t0 = time.perf_counter()
-            r.set_gains(g)
-            t1 = time.perf_counter()
+            # the gains with the run_iteration request, as the tuner sends them
+            req = RunIteration.Request(gains=r.gain_msgs(g, joints=[0]))
             t.clear()
-            res = r.run_iteration(False).result
+            t1 = time.perf_counter()
+            res = r.call(RunIteration, '/flexbot/servo/run_iteration', req).result
             t2 = time.perf_counter()
             if res.status != 'ok' or 'start' not in t or 'reset_in' not in t:
                 raise RuntimeError(f'iteration {k}: {res.status} {res.message}')
-            rows.append({'set_gains': t1 - t0, 'call': t['run_in'] - t1,
+            rows.append({'call': t['run_in'] - t1,
                          'pre_reset': t['reset_in'] - t['run_in'],
-                         'reset': t['reset_out'] - t['reset_in'],
-                         'settle': t['start'] - t['reset_out'],
+                         # in process the first task sample can come before the supervisor
+                         # has woken up with the reply (the start is set on the loop's thread)
+                         'reset': min(t['reset_out'], t['start']) - t['reset_in'],
+                         'settle': max(0.0, t['start'] - t['reset_out']),
                          'loop': t['finish_out'] - t['start'],
                          'wake': t['respond_in'] - t['finish_out'],
                          'result': t['result_out'] - t['result_in'],
@@ -199,7 +203,7 @@ def main():
         print(f"tuner's own time per iteration: mean {own.mean():.1f} ms, median "
               f'{np.median(own):.1f} ms, p90 {np.percentile(own, 90):.1f} ms, max '
               f'{own.max():.1f} ms;'
-              f' of it the quick servo round trips (set_gains with the servo\'s check, ...) '
+              f' of it quick servo round trips (set_gains, ...) '
               f'{1e3 * tm["round_trips"] / n:.1f} ms per iteration on average')
     inside = None
     if a.split_iterations > 0:
@@ -220,6 +224,11 @@ def main():
         print(f'  inside run_iteration but not the sample loop: {inside:.1f} ms per iteration '
               f'(sum of medians), of it the settle {1e3 * np.median(sp["settle"]):.1f} ms')
         if own is not None:
+            loop_ms = 1e3 * np.median(sp['loop'])
+            print(f'  cross-check, section 1 wall per iteration minus section 3\'s sample loop: '
+                  f'{1e3 * wall / len(own):.1f} - {loop_ms:.1f} = '
+                  f'{1e3 * wall / len(own) - loop_ms:.1f} ms (the two loops run in different '
+                  'processes: a rough figure)')
             print(f"tuner's own time by item 7 (everything but the sample loop): "
                   f'{own.mean():.1f} ms outside run_iteration (mean, section 1) + {inside:.1f} ms '
                   f'inside = {own.mean() + inside:.1f} ms per iteration')

@@ -28,6 +28,10 @@ def test_sim_reset_reaches_the_sim_promptly_over_iterations(ros_env):
         assert type(stack._loop_exec).__name__ == 'SingleThreadedExecutor', (
             'the direct coupling must not spin the sim on the EventsExecutor (issue 15)')
         sup = stack.supervisor
+        # the servo resets the composed sim in process (ServoSupervisor._reset_direct); the
+        # sim's services must still be served promptly to callers over DDS: reset over DDS
+        assert sup.loop.direct_robot is stack.sim
+        sup.loop.direct_robot = None
         sent, served = [], []
         call = sup._call
 

@@ -592,6 +592,14 @@ class ServoCore:
         """With arm(wait_for_stamp=True): start at the first sample stamped >= stamp_ns."""
         self._start_stamp = int(stamp_ns)
 
+    def start_torque(self):
+        """The motor torque an iteration armed with ``wait_for_stamp`` commands until its start
+        (the start's feedforward, see :meth:`arm`): a copy, or None when none is armed."""
+        if self.state != 'armed' or self._run_task is None:
+            return None
+        task = self._run_task
+        return np.array(task.u_ff[0] if task.u_hold is None else task.u_hold, dtype=float)
+
     def abort(self, status='aborted', message='aborted'):
         if self.state in ('armed', 'running'):
             self._finish(status, message)

@@ -132,6 +132,9 @@ class ServoLoop(Node):
         self._theta = np.zeros(6)
         self._dtheta = np.zeros(6)
         self.undecodable = 0             # samples that were no JointState of these joints
+        # the in-process robot of the composed stack's direct coupling (build_stack sets it):
+        # its post_reset(request, then) runs a sim/reset on the sample loop's thread
+        self.direct_robot = None
         # the per-sample messages (flexbot_runtime.codecs): the samples decoded straight into
         # the arrays above, the command encoded in place and sent through the rcl handle
         # (flexbot_runtime.sample_publisher; the stack's recorder taps it)
@@ -252,16 +255,22 @@ class ServoSupervisor(Node):
                                           '(set_gains force=true overrides)'))
         dp('status_rate', 5.0, _desc('rate of /flexbot/servo/status [Hz]', 0.1, 1000.0,
                                       read_only=True))
-        # 400 (0.2 s): in the composed stack the reply lands <= 133 samples after the reset
-        # at load 4-5 (measured); the robot holds on feedforward alone meanwhile and drifts
-        # where the nominal gravity is not the truth's (arc:joint_1 at Table 3.1's gains: the
-        # six-joint cost 318.5 with 1000 samples, 303.2 with 400), and 600 samples fewer are
-        # ~70 ms less per iteration
+        # 400 (0.2 s): the robot holds on feedforward alone meanwhile and drifts where the
+        # nominal gravity is not the truth's (arc:joint_1 at Table 3.1's gains: the six-joint
+        # cost 318.5 with 1000 samples, 303.2 with 400), so the count is part of every
+        # iteration's start; the sim steps them inside its reset (Reset.rest_samples) but for
+        # settle_margin_samples over DDS (in the composed stack the reply landed <= 133
+        # samples after the reset at load 4-5, measured when all 400 were lockstep samples)
         dp('settle_samples', 400, _desc('samples between the sim\'s reset and the start of '
                                         'the iteration, at rest under the start\'s '
-                                        'feedforward; a reset reply slower than this resets '
-                                        'again (up to 5 times) so that iterations repeat',
-                                        1, 10_000_000))
+                                        'feedforward (stepped by the sim inside its reset but '
+                                        'for settle_margin_samples)', 1, 10_000_000))
+        dp('settle_margin_samples', 150, _desc('samples of the settle stepped in lockstep '
+                                               'after the sim/reset reply when the sim is '
+                                               'reached over DDS (the rest of it the sim steps '
+                                               'inside the reset): they cover the reply\'s '
+                                               'latency; the composed stack needs none',
+                                               0, 10_000_000))
         dp('reset_timeout', 10.0, _desc('how long to wait for the sim/reset reply [s]', 0.1,
                                           3600.0))
         self.group = ReentrantCallbackGroup()
@@ -346,12 +355,7 @@ class ServoSupervisor(Node):
         try:
             if not request.gains:
                 raise ValueError('no gains given')
-            gains, joints = self._merge_gains(request.gains)
-            skip_check = request.force or not self.get_parameter('check_stability').value
-            with self.config_lock:       # prepare (stability check, DOB realisation) unlocked
-                prepared = self.core.prepare_gains(gains['kp'], gains['kv'], gains['ki'],
-                                                   force=skip_check)
-                self._install(self.core.install_gains, prepared)
+            joints = self._set_gains(request.gains, request.force)
         except ValueError as exc:
             response.success, response.message = False, f'gains refused: {exc}'
             response.gains = self._gains_msgs(self._current_gains())
@@ -363,6 +367,17 @@ class ServoSupervisor(Node):
         response.gains = self._gains_msgs(self._current_gains())
         self.get_logger().info(response.message)
         return response
+
+    def _set_gains(self, items, force=False):
+        """set_gains' work (JointGains items merged into the gains in effect, checked,
+        installed between iterations); the joints named, or ValueError changing nothing."""
+        gains, joints = self._merge_gains(items)
+        skip_check = force or not self.get_parameter('check_stability').value
+        with self.config_lock:       # prepare (stability check, DOB realisation) unlocked
+            prepared = self.core.prepare_gains(gains['kp'], gains['kv'], gains['ki'],
+                                               force=skip_check)
+            self._install(self.core.install_gains, prepared)
+        return joints
 
     def on_set_trajectory(self, request, response):
         core = self.core
@@ -480,16 +495,25 @@ class ServoSupervisor(Node):
             response.success = False
             response.message = 'no task loaded: call servo/set_trajectory first'
             return response
+        if request.gains:          # set_gains in the same request (no iteration runs meanwhile)
+            try:
+                joints = self._set_gains(request.gains)
+            except ValueError as exc:
+                response.success, response.message = False, f'gains refused: {exc}'
+                response.result.status = 'refused'
+                self.get_logger().warn(response.message)
+                return response
+            self.get_logger().info(f'gains set for {", ".join(sorted(joints))} (run_iteration)')
         # the robot must be streaming to this loop now (a robot that just started or restarted
         # may still be in discovery): else the reset below would release its brakes with
         # nobody answering, and its lockstep timeout would brake it again
         deadline = time.monotonic() + 10.0
         n0 = loop.samples
 
-        def streaming():      # fresh samples arriving now, not the last ones of a dead robot
-            return loop.samples >= n0 + 20 and time.monotonic() - loop.last_sample_wall < 0.2
+        def streaming():      # a sample since the request: not the last ones of a dead robot
+            return loop.samples > n0 and time.monotonic() - loop.last_sample_wall < 0.2
         while not streaming() and time.monotonic() < deadline:
-            time.sleep(0.001)      # 20 samples take ~3 ms in lockstep: do not sleep 20 ms
+            time.sleep(0.0002)     # a sample takes ~0.1 ms in lockstep, 0.5 ms in real time
         if not streaming():
             response.success = False
             response.message = ('no encoder samples from the robot in the last 10 s (is the sim '
@@ -514,33 +538,25 @@ class ServoSupervisor(Node):
             loop.finished.clear()
             core.start_stamp_ns = None
             core.arm(wait_for_stamp=True)
-        settle = int(self.get_parameter('settle_samples').value) * loop.dt_ns
-        attempts = 5
-        have_sim = self.c_reset.wait_for_service(timeout_sec=2.0)
-        reply = None
-        for attempt in range(1, attempts + 1) if have_sim else ():
-            # a busy machine can delay the reply by seconds: wait for it (a reset that lands
-            # after we gave up would move the robot under a running iteration)
-            reply = self._call(self.c_reset, reset, float(
-                self.get_parameter('reset_timeout').value))
-            if reply is None and attempt < attempts:
-                # no answer at all: a request or its reply lost in DDS (it happens around
-                # rediscovery and on a starved machine); resetting again is safe, the sim
-                # serves requests in order and the start is planned from the reply we get
-                self.get_logger().warn(f'sim/reset did not answer (attempt {attempt}): '
-                                       'asking again')
-                continue
-            if reply is None or not reply.success:
-                break
-            # start a fixed number of samples after the reset (the robot rests under the
-            # start's feedforward meanwhile): the same count every time, so the iteration is
-            # repeatable whatever the reply's latency; a reply slower than the settle time
-            # (a busy machine) resets again rather than start late
-            first = reply.stamp.sec * 1_000_000_000 + reply.stamp.nanosec
-            if loop.start_at(first + settle, late_ok=attempt == attempts):
-                break
-            self.get_logger().warn(f'sim/reset replied after the planned start (attempt '
-                                   f'{attempt}): resetting again')
+        # the settle: settle_samples at rest under the start's feedforward (core.arm), stepped
+        # by the sim inside its reset (Reset.rest_samples: no lockstep round trip per sample)
+        # but for a margin that covers the reply's latency over DDS; in the composed stack the
+        # reset runs on the sample loop's thread and the start is set before the first sample
+        # of the new state is answered, so no margin (flexbot_sim.rest)
+        settle_n = int(self.get_parameter('settle_samples').value)
+        torque = core.start_torque()
+        direct = getattr(loop, 'direct_robot', None)
+        if direct is not None:
+            reply = self._reset_direct(direct, reset, settle_n, torque)
+            have_sim = True
+        else:
+            margin = min(settle_n, int(self.get_parameter('settle_margin_samples').value))
+            reset.rest_samples = settle_n - margin
+            reset.rest_effort = [float(x) for x in torque] if reset.rest_samples else []
+            reply = self._reset_over_dds(reset, margin * loop.dt_ns)
+            have_sim = reply is not False
+            if reply is False:
+                reply = None
         if reply is None or not reply.success:
             if reply is not None:
                 with loop.lock:
@@ -564,6 +580,56 @@ class ServoSupervisor(Node):
             with loop.lock:
                 core.abort('timeout', f'no end within {timeout:g} s (wall clock)')
         return self._respond(response, request, t_wall)
+
+    def _reset_direct(self, robot, request, settle_n, torque):
+        """The reset with the whole settle as its rest, run by the in-process sim on its
+        sample loop's thread (SimNode.post_reset); the start is set there, right after it
+        and before the first sample of the new state goes to this loop. The reply, or None
+        when it did not come within reset_timeout."""
+        import concurrent.futures
+        request.rest_samples = settle_n
+        request.rest_effort = [float(x) for x in torque]
+        loop = self.loop
+
+        def start(reply):
+            loop.start_at(reply.stamp.sec * 1_000_000_000 + reply.stamp.nanosec, late_ok=True)
+        future = robot.post_reset(request, then=start)
+        try:
+            return future.result(float(self.get_parameter('reset_timeout').value))
+        except concurrent.futures.TimeoutError:
+            future.cancel()               # not run later, under a running iteration
+            return None
+
+    def _reset_over_dds(self, request, margin_ns):
+        """sim/reset over DDS, the start planned ``margin_ns`` after the reply's stamp; False
+        when there is no sim/reset service, None when it did not answer."""
+        if not self.c_reset.wait_for_service(timeout_sec=2.0):
+            return False
+        loop, attempts = self.loop, 5
+        reply = None
+        for attempt in range(1, attempts + 1):
+            # a busy machine can delay the reply by seconds: wait for it (a reset that lands
+            # after we gave up would move the robot under a running iteration)
+            reply = self._call(self.c_reset, request, float(
+                self.get_parameter('reset_timeout').value))
+            if reply is None and attempt < attempts:
+                # no answer at all: a request or its reply lost in DDS (it happens around
+                # rediscovery and on a starved machine); resetting again is safe, the sim
+                # serves requests in order and the start is planned from the reply we get
+                self.get_logger().warn(f'sim/reset did not answer (attempt {attempt}): '
+                                       'asking again')
+                continue
+            if reply is None or not reply.success:
+                return reply
+            # start a fixed number of samples after the reset: the same count every time, so
+            # the iteration is repeatable whatever the reply's latency; a reply later than the
+            # margin (a busy machine) resets again rather than start late
+            first = reply.stamp.sec * 1_000_000_000 + reply.stamp.nanosec
+            if loop.start_at(first + margin_ns, late_ok=attempt == attempts):
+                return reply
+            self.get_logger().warn(f'sim/reset replied after the planned start (attempt '
+                                   f'{attempt}): resetting again')
+        return reply
 
     def _drive_to(self, q_goal, timeout):
         """Bring the robot to q_goal with a smooth move (no sim/reset, e.g. a real robot)."""

@@ -58,6 +58,9 @@ def build_stack(context=None, with_recorder=True, record=None, coupling='direct'
     built.append(loop)
     if coupling == 'direct':
         sim.attach_controller(loop)
+        # the servo resets the robot in process too (no DDS round trip; see
+        # ServoSupervisor._reset_direct); a sim without post_reset is reset over DDS
+        loop.direct_robot = sim if callable(getattr(sim, 'post_reset', None)) else None
     supervisor = ServoSupervisor(loop, context=context)
     built.append(supervisor)
     nodes = [sim, loop]

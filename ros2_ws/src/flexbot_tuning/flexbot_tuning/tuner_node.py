@@ -41,8 +41,8 @@ from flexbot_runtime.params import describe
 from flexbot_runtime.spinning import run_supervision_node
 
 from flexbot_tuning.esc import DEFAULT_WINDOW
-from flexbot_tuning.tuning_run import (JOINT_NAMES, EscTuning, IterationData, ServoError,
-                                       TuneError, gains_dict, make_config)
+from flexbot_tuning.tuning_run import (JOINT_NAMES, REFUSED, EscTuning, IterationData,
+                                       ServoError, TuneError, gains_dict, make_config)
 
 SIGNAL_FIELDS = ('motor_position_ref', 'motor_velocity_ref', 'motor_position',
                  'motor_velocity', 'load_position_ref', 'load_position')
@@ -131,13 +131,19 @@ class ServoClient:
         r = self.call(self.c_mode, SetMode.Request(mode=mode))
         return bool(r.success), r.message
 
-    def run_iteration(self, return_signals=False):
-        """One iteration; a servo busy with another iteration (seen once in ~10 test runs:
-        a run_iteration request taken a second time after it was answered, so our next one
+    def run_with_gains(self, gains, return_signals=False):
+        """set_gains and run_iteration in one request (RunIteration's gains field): status
+        'refused' and nothing run when the servo refuses the gains."""
+        return self.run_iteration(return_signals, gains)
+
+    def run_iteration(self, return_signals=False, gains=None):
+        """One iteration (with ``gains``, {joint: (kp, kv, ki)}, set first as set_gains
+        does); a servo busy with another iteration (seen once in ~10 test runs: a
+        run_iteration request taken a second time after it was answered, so our next one
         found the servo running) is asked again every 0.5 s until iteration_timeout."""
         end = time.monotonic() + self.iteration_timeout
         while True:
-            data = self._run_once(return_signals)
+            data = self._run_once(return_signals, gains)
             if not (data.not_run and 'already running' in data.message):
                 return data
             if time.monotonic() > end:
@@ -146,12 +152,15 @@ class ServoClient:
             self.node.get_logger().warn(f'servo/run_iteration: {data.message}; asking again')
             time.sleep(0.5)
 
-    def _run_once(self, return_signals):
+    def _run_once(self, return_signals, gains=None):
         client = self.c_run
         deadline = time.monotonic() + self.servo_wait
         if not self._available(client, deadline):
             raise ServoError(f'{client.srv_name} is not available (waited {self.servo_wait:g} s)')
-        future = client.call_async(RunIteration.Request(return_signals=bool(return_signals)))
+        request = RunIteration.Request(return_signals=bool(return_signals))
+        if gains:
+            request.gains = gains_msgs(gains)
+        future = client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _f: done.set())
         end = time.monotonic() + self.iteration_timeout
@@ -174,6 +183,8 @@ class ServoClient:
                                      lost=True)
         r = future.result()
         res = r.result
+        if not r.success and res.status == REFUSED:          # the gains: nothing was run
+            return IterationData(REFUSED, r.message)
         if not r.success and not res.status:
             return IterationData('', r.message, not_run=True)
         signals = None

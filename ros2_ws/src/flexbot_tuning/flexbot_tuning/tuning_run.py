@@ -136,7 +136,12 @@ class IterationData:
 
 
 class ServoPort(Protocol):
-    """The servo's services as the run uses them (see tuner_node.ServoClient)."""
+    """The servo's services as the run uses them (see tuner_node.ServoClient).
+
+    Optional: ``run_with_gains(gains, return_signals=False) -> IterationData``, set_gains and
+    run_iteration in one request (servo/run_iteration with its gains field): status REFUSED,
+    nothing run, when the servo refuses the gains. A port with it saves a round trip per
+    iteration; without it the run calls set_gains, then run_iteration."""
 
     def get_gains(self) -> tuple[dict, str]:
         """({joint: (kp, kv, ki)} for every joint, mode 'pid'|'dob'|'identification')."""
@@ -443,11 +448,18 @@ class EscTuning:
     def _run(self, x, kind, centre):
         """set_gains + run_iteration; re-configures a servo that lost its task (restart) once.
         Returns (status, data or None, servo seconds, note)."""
-        ok, msg = self._set(x)
-        if not ok:
-            return REFUSED, None, 0.0, f'servo refused the gains: {msg}'
+        combined = getattr(self.servo, 'run_with_gains', None)
+        if combined is None:
+            ok, msg = self._set(x)
+            if not ok:
+                return REFUSED, None, 0.0, f'servo refused the gains: {msg}'
         t0 = self.clock()
-        data = self.servo.run_iteration(self._need_signals)
+        if combined is not None:
+            data = combined(gains_dict(self.cfg.joints, x), self._need_signals)
+            if data.status == REFUSED:
+                return REFUSED, None, 0.0, f'servo refused the gains: {data.message}'
+        else:
+            data = self.servo.run_iteration(self._need_signals)
         if data.not_run or data.lost:
             # a restarted servo has no task, its preset gains and mode: send them again
             self._configure(x)
