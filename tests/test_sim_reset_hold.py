@@ -39,45 +39,63 @@ def _check(sim):
 
 
 def test_reset_rest_is_the_lockstep_settle_and_bad_rests_change_nothing(graph):
-    """Reset.rest_samples (the servo's settle stepped inside the reset, flexbot_sim.rest): the
-    state and the next sample are those of a reset followed by the same samples stepped one by
-    one under the same torque, as the lockstep loop steps them; the same request again comes
-    from the cache with the same state; a bad rest is refused and changes nothing."""
+    """Reset.rest_samples (the servo's settle answered by the sim, flexbot_sim.rest): every
+    sample it publishes and the state after it are those of a reset followed by the same
+    samples stepped one by one under the same torque, as the lockstep loop steps them; the
+    same request again comes from the cache with the same messages and state; a bad rest is
+    refused and changes nothing."""
     from flexbot_sim.sim_node import SimNode
     sim = SimNode(context=graph.context)          # not spun: stepped by hand below
     try:
         robot = sim.robot
+        sent = []
+        for sp in sim.sample_publishers:          # every message the sim publishes, in order
+            sp.add_tap(lambda data, t=sp.topic_name: sent.append((t, data)))
         tau = list(0.97 * robot.gravity_torque(np.asarray(Q)) / sim.params.gear_ratio)
 
         def state():
             return b''.join(np.asarray(x, dtype=float).tobytes() for x in (
                 robot.q, robot.dq, robot.theta, robot.dtheta, robot.tau_applied,
                 sim.c_enc.position, sim.c_enc.velocity, sim.c_imu.linear_acceleration,
-                sim.c_imu.angular_velocity)) + str(sim.k).encode()
+                sim.c_imu.angular_velocity))
         request = dict(position=Q, hold_motor=True, reseed=True, seed=5)
         # the settle as the lockstep loop steps it: reset, then sample after sample
-        k0 = sim.k
         r = sim.on_reset(Reset.Request(**request), Reset.Response())
         assert r.success, r.message
+        first = sim.k
         sim.tau[:] = tau
         for _ in range(400):
             sim.advance()                         # step under sim.tau, publish the next sample
-        lockstep = state()
-        assert sim.k == k0 + 401
-        # the same settle as the reset's rest, then once more from the cache
+        lockstep, lockstep_sent = state(), list(sent)
+        # the same settle as the reset's rest (its stamps shifted: the clock went on), then once
+        # more from the cache
         for cached in (False, True):
+            sent.clear()
+            offset = (sim.k + 1 - first) * sim.dt_ns
             r = sim.on_reset(Reset.Request(**request, rest_samples=400, rest_effort=tau),
                              Reset.Response())
             assert r.success, r.message
             assert ('(cached)' in r.message) == cached, r.message
             assert 'after 400 samples at rest' in r.message
             assert r.stamp.sec * 1_000_000_000 + r.stamp.nanosec == sim.k * sim.dt_ns
-            k_before, sim.k = sim.k, k0 + 401     # the stamps aside, the same state
             assert state() == lockstep
-            sim.k = k_before
+            assert len(sent) == len(lockstep_sent) == 401 * 5
+            for (topic, data), (topic0, data0) in zip(sent, lockstep_sent):
+                assert topic == topic0
+                assert _restamped(data0, offset) == data, topic
         # and it moved: the torque does not hold the robot there
         assert np.max(np.abs(robot.q - np.asarray(Q))) > 1e-4
+        # a separate servo's answers to the rest's samples are not counted as late
+        from flexbot_msgs.msg import MotorCommand
+        from rclpy.serialization import serialize_message
+        late = sim.late
+        cmd = MotorCommand(name=[f'joint_{i}' for i in range(1, 7)], torque=tau)
+        stamp = (sim.k - 10) * sim.dt_ns
+        cmd.header.stamp.sec, cmd.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        sim.on_command(serialize_message(cmd))
+        assert sim.late == late
         before = state()
+        k = sim.k
         bad = [dict(rest_samples=10, rest_effort=tau[:5]),
                dict(rest_samples=10, rest_effort=[float('nan')] + tau[1:]),
                dict(rest_samples=10, rest_effort=[1e6] + tau[1:]),
@@ -85,11 +103,17 @@ def test_reset_rest_is_the_lockstep_settle_and_bad_rests_change_nothing(graph):
                dict(rest_samples=0, rest_effort=tau),
                dict(rest_samples=10, rest_effort=tau, name=['joint_1'] * 6)]
         for extra in bad:
-            args = dict(request, **extra)
-            if 'name' in extra:
-                args['position'] = Q
-            r = sim.on_reset(Reset.Request(**args), Reset.Response())
+            r = sim.on_reset(Reset.Request(**dict(request, **extra)), Reset.Response())
             assert not r.success and r.message.startswith('reset refused'), (extra, r.message)
-            assert state() == before, extra
+            assert state() == before and sim.k == k, extra
     finally:
         sim.destroy_node()
+
+
+def _restamped(data, offset_ns):
+    """A sample message (CDR: 4-byte encapsulation header, then header.stamp sec, nanosec)
+    with its stamp moved by offset_ns."""
+    import struct
+    sec, nsec = struct.unpack_from('<iI', data, 4)
+    sec, nsec = divmod(sec * 1_000_000_000 + nsec + offset_ns, 1_000_000_000)
+    return data[:4] + struct.pack('<iI', sec, nsec) + data[12:]

@@ -194,23 +194,6 @@ class ToolImu:
         block += self.bias
         self._block = block
 
-    def skip(self, n: int) -> None:
-        """Advance the noise as ``n`` calls of :meth:`read` would, without the readings (the
-        sim's rest after a reset: samples nobody reads); the next :meth:`read` then draws the
-        same noise as it would after those reads."""
-        n = int(n)
-        if n < 0:
-            raise ValueError(f'n must be >= 0, got {n}')
-        i = self._block_next
-        while n > 0:
-            if i >= self._NOISE_BLOCK:
-                self._draw_block()
-                i = 0
-            take = min(n, self._NOISE_BLOCK - i)
-            i += take
-            n -= take
-        self._block_next = i
-
 
 def tool_pose(model: pin.Model, data: pin.Data, q) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth tool0 pose in base_link: (position [m], quaternion x y z w)."""

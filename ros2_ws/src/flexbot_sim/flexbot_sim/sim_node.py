@@ -43,7 +43,7 @@ from flexbot_runtime.qos import STREAM_QOS
 from flexbot_runtime.params import describe
 from flexbot_runtime.sample_publisher import SamplePublisher
 from flexbot_sim.dynamics import FlexibleJointRobot
-from flexbot_sim.rest import RestCache, rest
+from flexbot_sim.rest import RestCache
 from flexbot_sim.sensors import MotorEncoders, ToolImu
 from flexbot_sim.truth import load_truth_params
 from flexbot_runtime.spinning import (apply_cpu_affinity_parameter, make_loop_executor,
@@ -150,6 +150,7 @@ class SimNode(Node):
         self._cmd_buf = np.zeros(6)
         self._controller = None          # in-process controller (attach_controller)
         self._rest_cache = RestCache()   # states after a reset's rest (flexbot_sim.rest)
+        self._rest_span = None           # stamps [ns] of the last rest's samples
         self._pending_resets = collections.deque()     # post_reset: (request, then, future)
         self._enc_pos = self._enc_vel = None
 
@@ -385,6 +386,9 @@ class SimNode(Node):
         except ValueError as exc:
             self._reject(str(exc))
             return
+        span = self._rest_span
+        if span is not None and span[0] <= sec * 1_000_000_000 + nsec <= span[1]:
+            return              # a servo's answer to a sample of a rest: the rest's torque held
         want = self.stamp_of(self.k)
         if self.mode == 'realtime' and (sec, nsec) < want:
             # zero-order hold of the newest command, counted as late
@@ -489,7 +493,8 @@ class SimNode(Node):
                        bool(request.brakes), tau_rest.tobytes(), n_rest, self.dt,
                        self.pub_imu or self.pub_truth, self.robot.configuration_key())
             objs = (self.robot, self.encoders, self.imu)
-            cached = key is not None and self._rest_cache.get(key, objs)
+            entry = self._rest_cache.lookup(key) if key is not None else None
+            cached = entry is not None
             if not cached:
                 if request.hold_motor:
                     q_load, theta = self._holding_equilibrium(q)
@@ -500,18 +505,24 @@ class SimNode(Node):
                     self.imu.reset(int(request.seed))
                 self.encoders.reset(self.robot.theta)
                 self.robot.set_brakes(np.full(6, bool(request.brakes)))
-                if n_rest:
-                    rest(self.robot, self.encoders, self.imu, tau_rest, n_rest, self.dt,
-                         read_imu=self.pub_imu or self.pub_truth)
-                    if key is not None:
-                        self._rest_cache.put(key, objs)
             self.tau[:] = tau_rest if n_rest else 0.0
         except ValueError as exc:
             response.success, response.message = False, f'reset refused: {exc}'
             return response
-        # a new sample of the new state (after its rest: the clock went on meanwhile, nothing
-        # was published); the command pending for the old one is now stale
-        self.k += 1 + n_rest
+        # the samples of the new state; the command pending for the old one is now stale
+        self.k += 1
+        if n_rest:
+            # the rest: each sample published as in lockstep, stepped under the rest's torque
+            # without a round trip (or sent again from the cache, then the state after it put
+            # back); a separate servo's answers to them are dropped (on_command)
+            self._rest_span = (self.k * self.dt_ns, (self.k + n_rest - 1) * self.dt_ns)
+            if cached:
+                self._rest_replayed(entry[1])
+                self._rest_cache.restore(entry, objs)
+            else:
+                record = self._rest_stepped(tau_rest, n_rest)
+                if key is not None:
+                    self._rest_cache.put(key, objs, record)
         self.publish_sample()
         sec, nsec = self.stamp_of(self.k)
         response.stamp = TimeMsg(sec=int(sec), nanosec=int(nsec))
@@ -531,6 +542,64 @@ class SimNode(Node):
         self.message = response.message
         self.get_logger().info(response.message)
         return response
+
+    # what a sample publishes, in the columns of a rest's record (flexbot_sim.rest.RestCache)
+    _REST_FIELDS = (('c_enc', 'position', 6), ('c_enc', 'velocity', 6), ('c_enc', 'effort', 6),
+                    ('c_load', 'position', 6), ('c_load', 'velocity', 6),
+                    ('c_load', 'effort', 6), ('c_imu', 'angular_velocity', 3),
+                    ('c_imu', 'linear_acceleration', 3), ('c_pose', 'pose', 7))
+
+    def _rest_columns(self):
+        cols, k = [], 0
+        for codec, field, n in self._REST_FIELDS:
+            cols.append((getattr(getattr(self, codec), field), slice(k, k + n)))
+            k += n
+        return cols, k
+
+    def _rest_stepped(self, tau, n):
+        """The rest's n samples from sample self.k on: published as the lockstep loop does
+        (publish_sample reads the sensors), each stepped under ``tau``; returns what they
+        published, one row per sample."""
+        cols, width = self._rest_columns()
+        record = np.empty((n, width))
+        step, dt = self.robot.step, self.dt
+        for i in range(n):
+            self.publish_sample()
+            row = record[i]
+            for arr, sl in cols:
+                row[sl] = arr
+            step(tau, dt)
+            self.k += 1
+        return record
+
+    def _rest_replayed(self, record):
+        """The rest's samples sent again from a record of :meth:`_rest_stepped`, stamped from
+        sample self.k on, in publish_sample's order and with its topics."""
+        cols, _ = self._rest_columns()
+        enc, load, imu, pose, clock = self.c_enc, self.c_load, self.c_imu, self.c_pose, \
+            self.c_clock
+        truth, pub_imu, pub_clock = self.pub_truth, self.pub_imu, self.pub_clock
+        for row in record:
+            sec, nsec = divmod(self.k * self.dt_ns, 1_000_000_000)
+            for arr, sl in cols:
+                arr[:] = row[sl]
+            enc.pack_stamp(sec, nsec)
+            self.p_enc.publish(enc.buf)
+            if truth:
+                load.pack_stamp(sec, nsec)
+                self.p_load.publish(load.buf)
+            if pub_imu:
+                imu.pack_stamp(sec, nsec)
+                self.p_imu.publish(imu.buf)
+            if truth:
+                pose.pack_stamp(sec, nsec)
+                self.p_pose.publish(pose.buf)
+            if pub_clock:
+                clock.pack_stamp(sec, nsec)
+                self.p_clock.publish(clock.buf)
+            self.k += 1
+        self._stamp = divmod((self.k - 1) * self.dt_ns, 1_000_000_000)
+        self.last_sample_wall = time.monotonic()
 
     def _rest_request(self, request):
         """(samples, torques in joint order) of a reset's rest; ValueError for a bad one."""
