@@ -184,7 +184,10 @@ def main():
     if not a.skip_stack:
         from flexbot_msgs.action import Tune
         from flexbot_msgs.msg import JointGains
-        g = TuningGraph(a.domain, {'output_dir': ''}, log_path=a.stack_log)
+        import tempfile
+        log_path = a.stack_log or os.path.join(tempfile.mkdtemp(prefix='bench_tuner_'),
+                                               'stack.log')
+        g = TuningGraph(a.domain, {'output_dir': ''}, log_path=log_path)
         try:
             goal = Tune.Goal(joints=['joint_1'], task='arc:joint_1', iterations=a.iterations,
                              apply_final=False)
@@ -205,6 +208,25 @@ def main():
               f'{own.max():.1f} ms;'
               f' of it quick servo round trips (set_gains, ...) '
               f'{1e3 * tm["round_trips"] / n:.1f} ms per iteration on average')
+        # the sample loop of each iteration, from the servo's log line in the stack process:
+        # run_iteration's time at the tuner minus it is the rest of item 7's own time, measured
+        # in the run itself (no in-process stand-in)
+        import re
+        with open(log_path, errors='replace') as f:
+            loops = [float(m.group(1)) for m in re.finditer(r'\(sample loop ([0-9.]+) s\)',
+                                                              f.read())]
+        ran = servo > 0                     # the tuner's refused steps call no servo
+        if len(loops) == ran.sum():
+            rest = (servo[ran] - np.array(loops)) * 1e3
+            print(f'  in run_iteration but not its sample loop (the tuner\'s time of each call '
+                  f'minus the servo\'s logged sample loop): mean {rest.mean():.1f} ms, median '
+                  f'{np.median(rest):.1f} ms, p90 {np.percentile(rest, 90):.1f} ms; with the '
+                  f'own time outside: {own.mean() + rest.mean():.1f} ms per iteration (mean), '
+                  f'{np.median(own[ran] + rest):.1f} ms (median)')
+        else:
+            print(f'  (the stack log has {len(loops)} sample-loop lines for {ran.sum()} '
+                  f'iterations run: '
+                  'no direct split)')
     inside = None
     if a.split_iterations > 0:
         import random
@@ -224,11 +246,6 @@ def main():
         print(f'  inside run_iteration but not the sample loop: {inside:.1f} ms per iteration '
               f'(sum of medians), of it the settle {1e3 * np.median(sp["settle"]):.1f} ms')
         if own is not None:
-            loop_ms = 1e3 * np.median(sp['loop'])
-            print(f'  cross-check, section 1 wall per iteration minus section 3\'s sample loop: '
-                  f'{1e3 * wall / len(own):.1f} - {loop_ms:.1f} = '
-                  f'{1e3 * wall / len(own) - loop_ms:.1f} ms (the two loops run in different '
-                  'processes: a rough figure)')
             print(f"tuner's own time by item 7 (everything but the sample loop): "
                   f'{own.mean():.1f} ms outside run_iteration (mean, section 1) + {inside:.1f} ms '
                   f'inside = {own.mean() + inside:.1f} ms per iteration')

@@ -135,6 +135,8 @@ class ServoLoop(Node):
         # the in-process robot of the composed stack's direct coupling (build_stack sets it):
         # its post_reset(request, then) runs a sim/reset on the sample loop's thread
         self.direct_robot = None
+        # wall clock [s] of the last iteration's first and last task samples (the sample loop)
+        self.task_wall = [math.nan, math.nan]
         # the per-sample messages (flexbot_runtime.codecs): the samples decoded straight into
         # the arrays above, the command encoded in place and sent through the rcl handle
         # (flexbot_runtime.sample_publisher; the stack's recorder taps it)
@@ -212,15 +214,25 @@ class ServoLoop(Node):
         return self._update(sec, nanosec, theta, dtheta, q_load)
 
     def _update(self, sec, nanosec, theta, dtheta, q_load):
+        core = self.core
         with self.lock:
-            was_running = self.core.state in ('armed', 'running')
-            u = self.core.update(theta, dtheta, q_load, self.last_stamp_ns)
-            done = was_running and self.core.state == 'idle'
+            was_running = core.state in ('armed', 'running')
+            u = core.update(theta, dtheta, q_load, self.last_stamp_ns)
+            state = core.state
         self.p_cmd.publish(self.c_cmd.encode(sec, nanosec, u))
         self.samples += 1
         self.last_theta = theta
-        if done:
-            self.finished.set()
+        if state == 'running':
+            if core.i == 1:                    # the task's first sample: its wall clock
+                self.task_wall[0] = time.monotonic()
+        elif state == 'idle':
+            if was_running:
+                self.task_wall[1] = time.monotonic()
+                self.finished.set()
+            # holding between iterations: hand the GIL to a supervisor thread that waits for
+            # it (a lockstep loop runs flat out and kept it ~10x longer: an info log line of
+            # the supervisor took 2.7 ms instead of 0.28 ms, every service call likewise)
+            time.sleep(0)
         return u
 
     def start_at(self, stamp_ns, late_ok=False):
@@ -536,6 +548,7 @@ class ServoSupervisor(Node):
         t_wall = time.monotonic()
         with loop.lock:
             loop.finished.clear()
+            loop.task_wall[:] = [math.nan, math.nan]
             core.start_stamp_ns = None
             core.arm(wait_for_stamp=True)
         # the settle: settle_samples at rest under the start's feedforward (core.arm), stepped
@@ -729,8 +742,11 @@ class ServoSupervisor(Node):
             if request.return_signals:
                 response.signals = sig
         response.success = res['status'] == 'ok'
+        t0, t1 = self.loop.task_wall
+        loop_wall = f' (sample loop {t1 - t0:.3f} s)' if t1 >= t0 else ''     # not NaN
         response.message = (f'{res["task"]} {res["status"]}: {res["message"]}; cost '
-                            f'{msg.cost:.6g} in {time.monotonic() - t_wall:.2f} s wall')
+                            f'{msg.cost:.6g} in {time.monotonic() - t_wall:.2f} s wall'
+                            f'{loop_wall}')
         self.message = response.message
         if response.success:
             self.get_logger().info(response.message)
