@@ -576,27 +576,18 @@ class SimNode(Node):
         """The rest's samples sent again from a record of :meth:`_rest_stepped`, stamped from
         sample self.k on, in publish_sample's order and with its topics."""
         cols, _ = self._rest_columns()
-        enc, load, imu, pose, clock = self.c_enc, self.c_load, self.c_imu, self.c_pose, \
-            self.c_clock
-        truth, pub_imu, pub_clock = self.pub_truth, self.pub_imu, self.pub_clock
+        truth = self.pub_truth
+        sends = tuple((c, p) for c, p, on in (
+            (self.c_enc, self.p_enc, True), (self.c_load, self.p_load, truth),
+            (self.c_imu, self.p_imu, self.pub_imu), (self.c_pose, self.p_pose, truth),
+            (self.c_clock, self.p_clock, self.pub_clock)) if on)
         for row in record:
             sec, nsec = divmod(self.k * self.dt_ns, 1_000_000_000)
             for arr, sl in cols:
                 arr[:] = row[sl]
-            enc.pack_stamp(sec, nsec)
-            self.p_enc.publish(enc.buf)
-            if truth:
-                load.pack_stamp(sec, nsec)
-                self.p_load.publish(load.buf)
-            if pub_imu:
-                imu.pack_stamp(sec, nsec)
-                self.p_imu.publish(imu.buf)
-            if truth:
-                pose.pack_stamp(sec, nsec)
-                self.p_pose.publish(pose.buf)
-            if pub_clock:
-                clock.pack_stamp(sec, nsec)
-                self.p_clock.publish(clock.buf)
+            for codec, pub in sends:
+                codec.pack_stamp(sec, nsec)
+                pub.publish(codec.buf)
             self.k += 1
         self._stamp = divmod((self.k - 1) * self.dt_ns, 1_000_000_000)
         self.last_sample_wall = time.monotonic()
